@@ -422,8 +422,10 @@ def _substep(p: CableRobotParams, state: CableRobotState, torque, h) -> CableRob
 def step(p: CableRobotParams, state: CableRobotState, torque: jax.Array, dt) -> CableRobotState:
     """Advances the plant by dt [s] under constant motor torques (6,) [N m]."""
     h = dt / p.substeps
-    for _ in range(p.substeps):
-        state = _substep(p, state, torque, h)
+    # A scan (not a Python loop) keeps one substep in the compiled graph:
+    # compile time stays flat in `substeps` at no measurable run-time cost.
+    state, _ = jax.lax.scan(lambda s, _: (_substep(p, s, torque, h), None), state, None,
+                            length=p.substeps)
     return state
 
 

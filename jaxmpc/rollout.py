@@ -1,0 +1,460 @@
+"""One unbatched closed loop, `lax.scan` over the control periods.
+
+Per step k (time t_k = k T_s):
+  1. the plant's true joints at t_k go through the encoder (noise, quantisation,
+     backward-difference velocity);
+  2. for the robot, forward kinematics warm-started from the last estimate;
+  3. the model terms (M, h_N) at the estimate (skipped for the PID);
+  4. the controller, then the current limit;
+  5. the plant advances to t_{k+1} under torque K_tau_plant u.
+Metrics compare the true state at t_k with the reference at t_k.
+
+`rollout(cfg, scenario)` is pure: `cfg` (LoopConfig) is static and hashable,
+`scenario` (Scenario) is a pytree, so a sweep is `jax.vmap(partial(rollout, cfg))`
+over a Scenario with a leading axis. A run that produces a non-finite state or
+an error past `cfg.error_bound` is frozen at its last finite state, flagged
+`diverged`, and its metrics cover the steps before that (NaN-free).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxmpc import cable_robot, control, pendulum, pid, references, sensors
+
+PLANTS = ("pendulum", "cable_robot")
+BACKENDS = ("jax", "mjx")
+CONTROLLERS = ("mpc", "pid")
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """Static settings of a closed loop (hashable; changing one recompiles).
+
+    Attributes:
+      plant: "pendulum" or "cable_robot".
+      task: "velocity" or "position".
+      controller: "mpc" (closed form, or general when Hc is set) or "pid".
+      duration: simulated time [s].
+      Ts: control period [s].
+      backend: "jax" (hand-written plant) or "mjx".
+      disturbance, reference, predictor, Hc: see `control.mpc_controller`.
+      hp_max: longest horizon any variant may use (reference preview and the
+        general solver's masking) [steps].
+      derivative, anti_windup: see `jaxmpc.pid`.
+      quantize: quantise the encoders.
+      fk_iterations: Newton iterations of the robot's forward kinematics.
+      error_bound: |tracking error| past which a run counts as diverged
+        [rad or rad/s, by task]; None = 1 rad (2 cm of cable on the robot) for
+        position, 50 rad/s for velocity.
+      settle_band: |error| band for the settling time [rad or rad/s];
+        None = 0.02 rad for position, 0.5 rad/s for velocity.
+      fk_tolerance: FK residual above which a run is flagged [rad].
+      traces: also return per-step traces.
+    """
+
+    plant: str = "cable_robot"
+    task: str = "position"
+    controller: str = "mpc"
+    duration: float = 1.5
+    Ts: float = 2e-3
+    backend: str = "jax"
+    disturbance: str = "prediction"
+    reference: str = "linear"
+    predictor: str = "published"
+    Hc: int | None = None
+    hp_max: int = 64
+    derivative: str = "measurement"
+    anti_windup: str = "clamp"
+    quantize: bool = True
+    fk_iterations: int = 3
+    error_bound: float | None = None
+    settle_band: float | None = None
+    fk_tolerance: float = 1e-3
+    traces: bool = False
+
+    def __post_init__(self):
+        for name, allowed in (("plant", PLANTS), ("backend", BACKENDS), ("controller", CONTROLLERS),
+                              ("task", control.TASKS), ("disturbance", control.DISTURBANCE_MODES),
+                              ("reference", control.REFERENCE_MODES)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name}: got {getattr(self, name)!r}; expected one of {allowed}")
+        pid.check_modes(self.derivative, self.anti_windup)
+        for name in ("duration", "Ts", "error_bound", "settle_band", "fk_tolerance"):
+            value = getattr(self, name)
+            if value is not None and not value > 0:
+                raise ValueError(f"{name}: got {getattr(self, name)!r}; expected a number > 0")
+        if self.Hc is not None and not 1 <= self.Hc <= self.hp_max:
+            raise ValueError(f"Hc: got {self.Hc}; expected an integer in [1, hp_max={self.hp_max}]")
+        if self.hp_max < 1:
+            raise ValueError(f"hp_max: got {self.hp_max}; expected an integer >= 1")
+
+    @property
+    def bound(self) -> float:
+        """The divergence bound in use [rad or rad/s]."""
+        if self.error_bound is not None:
+            return self.error_bound
+        return 50.0 if self.task == "velocity" else 1.0
+
+    @property
+    def band(self) -> float:
+        """The settling band in use [rad or rad/s]."""
+        if self.settle_band is not None:
+            return self.settle_band
+        return 0.5 if self.task == "velocity" else 0.02
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.duration / self.Ts))
+
+    @property
+    def n_joints(self) -> int:
+        return 1 if self.plant == "pendulum" else cable_robot.N_CABLES
+
+    def replace(self, **changes) -> "LoopConfig":
+        return dataclasses.replace(self, **changes)
+
+
+class SensorParams(NamedTuple):
+    """Attributes: counts_per_rev: encoder resolution [counts/rev];
+    noise_std: Gaussian angle noise before quantisation [rad]."""
+
+    counts_per_rev: jax.Array
+    noise_std: jax.Array
+
+
+class Scenario(NamedTuple):
+    """Everything that varies between variants (a pytree; vmap over a leading axis).
+
+    Attributes:
+      plant: the truth's parameters (PendulumParams or CableRobotParams).
+      model: the controller's belief, same type as `plant`.
+      reference: cable_robot.Trajectory or pendulum.PendulumExperiment.
+      mpc: control.MPCParams (used when cfg.controller == "mpc").
+      pid: pid.PIDGains (used when cfg.controller == "pid").
+      sensor: SensorParams.
+      key: PRNG key for the sensor noise.
+    """
+
+    plant: Any
+    model: Any
+    reference: Any
+    mpc: control.MPCParams
+    pid: pid.PIDGains
+    sensor: SensorParams
+    key: jax.Array
+
+
+class Traces(NamedTuple):
+    """Per-step traces (T = n_steps): t (T,) [s]; y, ref (T, n) the tracked
+    signal and its reference; q_meas (T, n); u (T, n) [A]; tension (T, 6) [N]."""
+
+    t: jax.Array
+    y: jax.Array
+    ref: jax.Array
+    q_meas: jax.Array
+    u: jax.Array
+    tension: jax.Array
+
+
+class Metrics(NamedTuple):
+    """Closed-loop metrics of one run (n = joints).
+
+    Attributes:
+      rms_error, max_error: (n,) of the tracked signal [rad or rad/s].
+      sse: () summed squared error over joints and steps (the paper's tuning criterion).
+      overshoot: (n,) beyond the final reference, in the direction of the move,
+        after the reference stops.
+      settling_time: () after the reference stops, until every joint stays in
+        `settle_band` [s] (the remaining run time when it never settles).
+      rms_current, rms_du: (n,) [A].
+      min_tension: () [N] (+inf for the pendulum).
+      max_fk_residual: () [rad] (0 for the pendulum or the PID).
+      diverged: () bool.
+      traces: Traces or None.
+    """
+
+    rms_error: jax.Array
+    max_error: jax.Array
+    sse: jax.Array
+    overshoot: jax.Array
+    settling_time: jax.Array
+    rms_current: jax.Array
+    rms_du: jax.Array
+    min_tension: jax.Array
+    max_fk_residual: jax.Array
+    diverged: jax.Array
+    traces: Traces | None = None
+
+
+# ------------------------------------------------------------------ plants
+
+
+class _Plant(NamedTuple):
+    initial_state: Any
+    step: Any
+    joints: Any
+    tensions: Any
+
+
+def _jax_plant(cfg: LoopConfig) -> _Plant:
+    if cfg.plant == "pendulum":
+        return _Plant(lambda p: pendulum.initial_state(p), pendulum.step, pendulum.joints,
+                      lambda p, s, tau: jnp.full((cable_robot.N_CABLES,), jnp.inf, s.q.dtype))
+
+    def init(p, traj):
+        return cable_robot.initial_state(p, traj.start, jnp.array([1.0, 0.0, 0.0, 0.0]))
+
+    return _Plant(init, cable_robot.step, cable_robot.joints, cable_robot.cable_tensions)
+
+
+def plant_functions(cfg: LoopConfig) -> _Plant:
+    """The plant contract for `cfg.backend` and `cfg.plant`."""
+    if cfg.backend == "mjx":
+        from jaxmpc.plants import mjx as mjx_backend
+
+        return mjx_backend.rollout_plant(cfg)
+    return _jax_plant(cfg)
+
+
+# ------------------------------------------------------------------ helpers
+
+
+def joint_reference(cfg: LoopConfig, model: Any, reference: Any) -> references.JointReference:
+    """Reference samples for k = 0 .. n_steps + hp_max (so the MPC can look ahead)."""
+    n = cfg.n_steps + cfg.hp_max + 1
+    if cfg.plant == "pendulum":
+        return references.velocity_steps(reference.velocity_steps, reference.step_duration, n, cfg.Ts)
+    return references.robot_joint_reference(model, reference, n, cfg.Ts)
+
+
+def move_end_time(cfg: LoopConfig, reference: Any) -> jax.Array:
+    """When the reference stops changing [s]."""
+    if cfg.plant == "pendulum":
+        return (reference.velocity_steps.shape[0] - 1) * reference.step_duration
+    return reference.duration
+
+
+def holding_current(cfg: LoopConfig, p: Any, reference: Any) -> jax.Array:
+    """The current (n,) [A] that holds the plant `p` still at the start."""
+    if cfg.plant == "pendulum":
+        return jnp.zeros(1, p.mass.dtype)
+    quat = jnp.array([1.0, 0.0, 0.0, 0.0], p.mass.dtype)
+    return cable_robot.bias(p, reference.start, quat, jnp.zeros(6, p.mass.dtype)) / p.torque_constant
+
+
+def build_controller(cfg: LoopConfig, scenario: Scenario) -> control.Controller:
+    """The controller of `cfg`, with hyper-parameters from `scenario`."""
+    model = scenario.model
+    n = cfg.n_joints
+    K_tau = model.torque_constant * jnp.ones(n, model.mass.dtype)
+    if cfg.controller == "pid":
+        return control.pid_controller(cfg.task, scenario.pid, model.current_limit, cfg.Ts,
+                                      derivative=cfg.derivative, anti_windup=cfg.anti_windup)
+    return control.mpc_controller(cfg.task, scenario.mpc, K_tau, model.current_limit, cfg.Ts,
+                                  disturbance=cfg.disturbance, reference=cfg.reference,
+                                  predictor=cfg.predictor, Hc=cfg.Hc)
+
+
+def _model_terms(cfg, model, q, qd, pose):
+    if cfg.plant == "pendulum":
+        M, h = pendulum.terms(model, q, qd)
+        return M, h, pose, jnp.zeros((), q.dtype)
+    position, quat, residual = cable_robot.forward_kinematics(
+        model, q, pose[0], pose[1], iterations=cfg.fk_iterations)
+    M, h = cable_robot.terms(model, position, quat, qd)
+    return M, h, (position, quat), residual
+
+
+class _Carry(NamedTuple):
+    plant: Any
+    encoder: sensors.EncoderState
+    ctrl: Any
+    pose: Any
+    u_prev: jax.Array
+    key: jax.Array
+    alive: jax.Array
+
+
+def _all_finite(tree) -> jax.Array:
+    leaves = jax.tree_util.tree_leaves(tree)
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
+
+
+# ------------------------------------------------------------------ rollout
+
+
+def rollout(cfg: LoopConfig, scenario: Scenario) -> Metrics:
+    """Runs one closed loop and returns its Metrics (traces when cfg.traces)."""
+    plant = plant_functions(cfg)
+    sc = scenario
+    Ts, n_steps = cfg.Ts, cfg.n_steps
+    dtype = sc.model.mass.dtype
+    ref = joint_reference(cfg, sc.model, sc.reference)
+    controller = build_controller(cfg, sc)
+    velocity = cfg.task == "velocity"
+
+    if cfg.plant == "pendulum":
+        state0 = plant.initial_state(sc.plant)
+        pose0 = ()
+    else:
+        state0 = plant.initial_state(sc.plant, sc.reference)
+        pose0 = (sc.reference.start.astype(dtype), jnp.array([1.0, 0.0, 0.0, 0.0], dtype))
+    # The plant starts held still by its true holding current; every controller starts there.
+    u_plant_hold = holding_current(cfg, sc.plant, sc.reference) * jnp.ones(cfg.n_joints, dtype)
+
+    theta0, _ = plant.joints(sc.plant, state0)
+    reading0 = sensors.read(theta0, sc.sensor.counts_per_rev, quantized=cfg.quantize)
+    n = cfg.n_joints
+    zeros_terms = (jnp.zeros((n, n), dtype), jnp.zeros(n, dtype))
+    # `init` reads only the measured joints (at rest), not the model terms.
+    obs0 = control.Observation(reading0, jnp.zeros(n, dtype), *zeros_terms)
+    ctrl0 = controller.init(obs0, u_plant_hold)
+
+    carry0 = _Carry(state0, sensors.init(reading0), ctrl0, pose0, u_plant_hold, sc.key,
+                    jnp.array(True))
+
+    def body(c: _Carry, k):
+        theta, theta_dot = plant.joints(sc.plant, c.plant)
+        key, sub = jax.random.split(c.key)
+        reading = sensors.read(theta, sc.sensor.counts_per_rev, sc.sensor.noise_std, sub,
+                               quantized=cfg.quantize)
+        q_m, qd_m, encoder = sensors.measure(c.encoder, reading, Ts)
+        if controller.needs_model:
+            M, h, pose, residual = _model_terms(cfg, sc.model, q_m, qd_m, c.pose)
+        else:
+            (M, h), pose, residual = zeros_terms, c.pose, jnp.zeros((), dtype)
+        target = control.Target(
+            ref.pos[k], ref.vel[k],
+            jax.lax.dynamic_slice_in_dim(ref.pos, k + 1, cfg.hp_max),
+            jax.lax.dynamic_slice_in_dim(ref.vel, k + 1, cfg.hp_max))
+        u, ctrl = controller.update(c.ctrl, control.Observation(q_m, qd_m, M, h), target)
+        u = jnp.clip(u, -sc.model.current_limit, sc.model.current_limit)
+        torque = sc.plant.torque_constant * u
+        new_plant = plant.step(sc.plant, c.plant, torque, Ts)
+        tension = plant.tensions(sc.plant, c.plant, torque)
+
+        y = theta_dot if velocity else theta
+        r = ref.vel[k] if velocity else ref.pos[k]
+        err = y - r
+        ok = (_all_finite((new_plant, u, ctrl, pose)) & jnp.all(jnp.abs(err) < cfg.bound))
+        alive = c.alive & ok
+        keep = lambda new, old: jax.tree_util.tree_map(  # noqa: E731
+            lambda a, b: jnp.where(alive, a, b), new, old)
+        nxt = _Carry(keep(new_plant, c.plant), keep(encoder, c.encoder), keep(ctrl, c.ctrl),
+                     keep(pose, c.pose), keep(u, c.u_prev), key, alive)
+        out = dict(alive=c.alive & ok, err=err, y=y, r=r, q_meas=q_m, u=u, du=u - c.u_prev,
+                   tension=tension, residual=residual)
+        return nxt, out
+
+    _, out = jax.lax.scan(body, carry0, jnp.arange(n_steps))
+    return _metrics(cfg, sc, out, ref)
+
+
+def _masked(x, mask):
+    """Zeros where the run had diverged (and any non-finite value)."""
+    m = mask.reshape(mask.shape + (1,) * (x.ndim - 1))
+    return jnp.where(m & jnp.isfinite(x), x, 0.0)
+
+
+def _metrics(cfg: LoopConfig, sc: Scenario, out: dict, ref: references.JointReference) -> Metrics:
+    alive = out["alive"]
+    count = jnp.maximum(jnp.sum(alive), 1)
+    err = _masked(out["err"], alive)
+    u = _masked(out["u"], alive)
+    du = _masked(out["du"], alive)
+    rms = lambda x: jnp.sqrt(jnp.sum(x**2, axis=0) / count)  # noqa: E731
+    t = jnp.arange(cfg.n_steps) * cfg.Ts
+
+    # End of the move: the reference has stopped; overshoot is signed along the move.
+    t_end = move_end_time(cfg, sc.reference)
+    after = (t >= t_end - 1e-9) & alive
+    signal = ref.vel if cfg.task == "velocity" else ref.pos
+    k_end = jnp.clip(jnp.round(t_end / cfg.Ts).astype(jnp.int32), 1, cfg.n_steps - 1)
+    final = signal[k_end]
+    direction = jnp.sign(final - signal[k_end - 1] if cfg.task == "velocity" else final - signal[0])
+    beyond = (out["y"] - final) * direction
+    overshoot = jnp.max(jnp.where(after[:, None], jnp.maximum(beyond, 0.0), 0.0), axis=0)
+    outside = after & jnp.any(jnp.abs(err) > cfg.band, axis=1)
+    last_outside = jnp.max(jnp.where(outside, t + cfg.Ts, t_end))
+    settling = jnp.where(jnp.all(alive), jnp.maximum(last_outside - t_end, 0.0),
+                         cfg.duration - t_end)
+
+    tension = jnp.where(alive[:, None], out["tension"], jnp.inf)
+    traces = None
+    if cfg.traces:
+        traces = Traces(t, out["y"], out["r"], out["q_meas"], out["u"], out["tension"])
+    clean = lambda x: jnp.nan_to_num(x, nan=0.0, posinf=jnp.inf)  # noqa: E731
+    return Metrics(
+        rms_error=clean(rms(err)),
+        max_error=clean(jnp.max(jnp.abs(err), axis=0)),
+        sse=clean(jnp.sum(err**2)),
+        overshoot=clean(overshoot),
+        settling_time=clean(settling),
+        rms_current=clean(rms(u)),
+        rms_du=clean(rms(du)),
+        min_tension=jnp.nan_to_num(jnp.min(tension), nan=0.0),
+        max_fk_residual=clean(jnp.max(jnp.where(alive, out["residual"], 0.0))),
+        diverged=~jnp.all(alive),
+        traces=traces,
+    )
+
+
+# ------------------------------------------------------------------ defaults
+
+# Untuned starting gains from a PD/PI pole placement at ~10 Hz on the default
+# plants' inertia (robot: M ~ 2e-4 kg m^2, K_tau = 0.0302 N m/A; pendulum:
+# J = 6e-3 kg m^2, K_tau = 0.1 N m/A). `jaxmpc.tuning` replaces them.
+STARTING_GAINS = {
+    ("cable_robot", "position"): (20.0, 200.0, 0.5),
+    ("cable_robot", "velocity"): (0.4, 10.0, 0.0),
+    ("pendulum", "position"): (8.0, 40.0, 0.3),
+    ("pendulum", "velocity"): (4.0, 60.0, 0.0),
+}
+
+
+def default_scenario(
+    cfg: LoopConfig,
+    *,
+    plant: Any = None,
+    model: Any = None,
+    Hp: float | None = None,
+    gains: pid.PIDGains | None = None,
+    counts_per_rev: float | None = None,
+    noise_std: float = 0.0,
+    seed: int = 0,
+) -> Scenario:
+    """A Scenario from the shipped parameter files, with optional overrides.
+
+    Defaults: the plant's default parameters for both truth and model, the
+    paper's horizon for the task (pendulum 4; robot 11 velocity / 14 position),
+    Q = I and lam = 0, `STARTING_GAINS`, the plant's encoder resolution and no
+    noise.
+    """
+    if cfg.plant == "pendulum":
+        defaults, reference = pendulum.default_params(), pendulum.default_experiment()
+        paper_hp = reference.horizon_velocity
+    else:
+        defaults, reference = cable_robot.default_params(), cable_robot.default_trajectory()
+        paper_hp = (reference.horizon_velocity if cfg.task == "velocity"
+                    else reference.horizon_position)
+    plant = defaults if plant is None else plant
+    model = plant if model is None else model
+    dtype = jnp.result_type(float)
+    n = cfg.n_joints
+    if gains is None:
+        kp, ki, kd = STARTING_GAINS[(cfg.plant, cfg.task)]
+        full = lambda v: jnp.full(n, v, dtype)  # noqa: E731
+        gains = pid.PIDGains(full(kp), full(ki), full(kd), full(0.0), full(0.0))
+    counts = plant.encoder_counts_per_rev if counts_per_rev is None else counts_per_rev
+    mpc_params = control.MPCParams(
+        jnp.asarray(paper_hp if Hp is None else Hp, dtype), jnp.eye(n, dtype=dtype),
+        jnp.zeros((n, n), dtype))
+    return Scenario(plant, model, reference, mpc_params, gains,
+                    SensorParams(jnp.asarray(counts, dtype), jnp.asarray(noise_std, dtype)),
+                    jax.random.PRNGKey(seed))
