@@ -87,8 +87,7 @@ HP_MAX = 64
 """Default static maximum horizon of the masked (general and preview) laws."""
 
 _PREDICTORS = ("published", "eq20")
-_SOLVERS = ("auto", "lapack", "unrolled")
-_UNROLLED_MAX = 18  # n * Hc up to which "auto" unrolls the Cholesky (6 joints, Hc = 3)
+_SOLVERS = ("lapack", "block")
 
 Predictor = Literal["published", "eq20"]
 
@@ -544,17 +543,38 @@ def _difference_gram(Hc: int) -> np.ndarray:
     return D.T @ D
 
 
-def _spd_solve(H, g, solver: str):
-    """Solves H x = g for SPD H (N, N) with a Jacobi-scaled Cholesky."""
+def _first_block_solve(H, g, n: int, Hc: int):
+    """x_1 (n,) of H x = g for SPD H (n Hc, n Hc), by block elimination.
+
+    Eliminates the blocks Hc, Hc-1, ..., 2 onto the first one (symmetric block
+    Gaussian elimination: each pivot block is an SPD Schur complement) and
+    solves only for x_1, so there is no back substitution. Every pivot solve
+    is an unrolled n x n Cholesky (`jaxmpc.linalg.cho_solve`) with a matrix
+    right-hand side, which XLA fuses and vectorises under vmap.
+    """
+    for j in reversed(range(1, Hc)):
+        lo, hi = j * n, (j + 1) * n
+        rhs = jnp.concatenate([H[lo:hi, :lo], g[lo:hi, None]], axis=1)  # (n, j n + 1)
+        X = linalg.cho_solve(H[lo:hi, lo:hi], rhs)
+        coupling = H[:lo, lo:hi]  # (j n, n)
+        H = H[:lo, :lo] - coupling @ X[:, :lo]
+        g = g[:lo] - coupling @ X[:, lo]
+    return linalg.cho_solve(H, g)
+
+
+def _spd_solve_first(H, g, n: int, Hc: int, solver: str):
+    """First block x_1 (n,) of the solution of H x = g, H SPD (n Hc, n Hc).
+
+    The system is Jacobi-scaled first (unit diagonal), which removes the scale
+    difference between the tracking and the input-rate terms.
+    """
     s = 1 / jnp.sqrt(jnp.diagonal(H))
     Hs = H * s[:, None] * s[None, :]
-    if solver == "auto":
-        solver = "unrolled" if H.shape[-1] <= _UNROLLED_MAX else "lapack"
-    if solver == "unrolled":
-        y = linalg.cho_solve(Hs, g * s)
+    if solver == "block":
+        y = _first_block_solve(Hs, g * s, n, Hc)
     else:
-        y = jsl.cho_solve(jsl.cho_factor(Hs, lower=True), g * s)
-    return y * s
+        y = jsl.cho_solve(jsl.cho_factor(Hs, lower=True), g * s)[:n]
+    return y * s[:n]
 
 
 def _general(M, h_n, K_tau, c, u_prev, mask, Hc, Q, lam, Ts, order, solver):
@@ -570,8 +590,8 @@ def _general(M, h_n, K_tau, c, u_prev, mask, Hc, Q, lam, Ts, order, solver):
     H = jnp.kron(W.T @ W, Q) + jnp.kron(jnp.asarray(_difference_gram(Hc), dtype), R)
     g = -((W.T @ c) @ Q.T)  # (Hc, n)
     g = g.at[0].add(-(B.T @ (lam @ (h_n / k - u_prev))))
-    x = _spd_solve(H, g.reshape(Hc * n), solver)
-    return _currents(M, h_n, K_tau, x[:n] / Ts**order)
+    x1 = _spd_solve_first(H, g.reshape(Hc * n), n, Hc, solver)
+    return _currents(M, h_n, K_tau, x1 / Ts**order)
 
 
 def _general_common(M, h_n, K_tau, u_prev, Hp, Hc, Q, lam, Ts, Hp_max, r_future, solver):
@@ -601,7 +621,7 @@ def _general_common(M, h_n, K_tau, u_prev, Hp, Hc, Q, lam, Ts, Hp_max, r_future,
 def general_velocity_control(
     M, h_n, K_tau, qd, r, d, u_prev, Hp, Hc: int, Q, lam, Ts, *,
     Hp_max: int | None = None, u_max=None, r_future=None,
-    solver: Literal["auto", "lapack", "unrolled"] = "auto",
+    solver: Literal["lapack", "block"] = "lapack",
 ) -> jax.Array:
     """General predictive velocity control (10)-(16), causal prediction.
 
@@ -617,7 +637,8 @@ def general_velocity_control(
     (n Hc, n Hc) normal equations
         [(W^T W) (x) Q + (D^T D) (x) B^T lam B] x = -(W^T (x) Q) c - e_1 (x) B^T lam (K^-1 h_N - u_prev)
     (W = `prediction_weights`, masked to n <= H_p; B = K_tau^-1 M / T_s; D the
-    first difference) are solved by a Jacobi-scaled Cholesky. Returns u_1.
+    first difference) are Jacobi-scaled (unit diagonal) and solved by a
+    Cholesky factorisation; no iterative optimiser. Returns u_1.
 
     With lam = 0 the answer does not depend on Q (any SPD Q), and with also
     H_c = 1 it is eq. (19) exactly (to rounding).
@@ -636,8 +657,11 @@ def general_velocity_control(
         to [-u_max, u_max]. Clipping is NOT the constrained optimum.
       r_future: optional (Hp_max, n) future velocity reference [rad/s]; then `r`
         is ignored.
-      solver: "lapack" (jax.scipy cho_factor), "unrolled" (jaxmpc.linalg,
-        fast for small n Hc under vmap) or "auto" (unrolled for n Hc <= 18).
+      solver: "lapack" (default: one jax.scipy cho_factor of the whole
+        system; compiles in ~2 s) or "block" (block elimination onto u_1 with
+        unrolled n x n Cholesky pivots from `jaxmpc.linalg`; about 2x faster
+        per instance under a large vmap at Hc = 1, no faster at Hc = 3, and its
+        compile time grows quickly with Hc: ~8 s at n = 6, Hc = 3).
     Returns:
       u_1: (n,) motor currents [A].
     """
@@ -655,7 +679,7 @@ def general_velocity_control(
 def general_position_control(
     M, h_n, K_tau, q, qd, r, dr, d, u_prev, Hp, Hc: int, Q, lam, Ts, *,
     Hp_max: int | None = None, u_max=None, r_future=None, predictor: Predictor = "published",
-    solver: Literal["auto", "lapack", "unrolled"] = "auto",
+    solver: Literal["lapack", "block"] = "lapack",
 ) -> jax.Array:
     """General predictive position control (23)-(27), causal prediction.
 

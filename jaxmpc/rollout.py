@@ -398,7 +398,7 @@ def _metrics(cfg: LoopConfig, sc: Scenario, out: dict, ref: references.JointRefe
         settling_time=clean(settling),
         rms_current=clean(rms(u)),
         rms_du=clean(rms(du)),
-        min_tension=jnp.nan_to_num(jnp.min(tension), nan=0.0),
+        min_tension=jnp.nan_to_num(jnp.min(tension), nan=0.0, posinf=jnp.inf),
         max_fk_residual=clean(jnp.max(jnp.where(alive, out["residual"], 0.0))),
         diverged=~jnp.all(alive),
         traces=traces,

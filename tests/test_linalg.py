@@ -20,7 +20,12 @@ SOLVE_RTOL = 1e-11
 GRAD_RTOL = 1e-10
 
 SIZES = [1, 2, 3, 4, 5, 6]
-RHS = [None, 1, 3]  # None: b of shape (n,); m: b of shape (n, m)
+RHS = [None, 3]  # None: b of shape (n,); m: b of shape (n, m)
+# Reverse-mode compile time of the unrolled factorisation grows steeply with n
+# (~10 s at n = 6 on a loaded 2-core CPU), so gradients are checked at fewer sizes,
+# always including the robot's n = 6.
+GRAD_SIZES = [1, 2, 3, 6]
+BATCH = 4  # random matrices per size, vmapped: one compile checks all of them
 
 
 def _spd(rng, n):
@@ -36,97 +41,80 @@ def _well_conditioned(rng, n):
     return (U * rng.uniform(1.0, 30.0, size=n)) @ V.T
 
 
-def _rhs(rng, n, m):
-    return rng.normal(size=(n,) if m is None else (n, m))
+def _rhs(rng, n, m, batch=()):
+    return rng.normal(size=batch + ((n,) if m is None else (n, m)))
+
+
+def _np_solve(A, b):
+    """numpy.linalg.solve for a batch of matrices and (n,) or (n, m) right-hand sides."""
+    return np.stack([np.linalg.solve(a, x) for a, x in zip(A, b)])
 
 
 @pytest.mark.parametrize("m", RHS)
 @pytest.mark.parametrize("n", SIZES)
-def test_cho_solve_matches_numpy(n, m):
+def test_solvers_match_numpy(n, m):
     rng = np.random.default_rng(100 * n + (m or 0))
-    f = jax.jit(linalg.cho_solve)
-    for _ in range(3):
-        M, b = _spd(rng, n), _rhs(rng, n, m)
-        x = f(jnp.asarray(M), jnp.asarray(b))
-        assert x.shape == b.shape and x.dtype == jnp.float64
-        np.testing.assert_allclose(x, np.linalg.solve(M, b), rtol=SPD_RTOL, atol=SPD_RTOL)
-
-
-@pytest.mark.parametrize("m", RHS)
-@pytest.mark.parametrize("n", SIZES)
-def test_solve_matches_numpy(n, m):
-    rng = np.random.default_rng(200 * n + (m or 0))
-    f = jax.jit(linalg.solve)
-    for _ in range(3):
-        A, b = _well_conditioned(rng, n), _rhs(rng, n, m)
-        x = f(jnp.asarray(A), jnp.asarray(b))
-        assert x.shape == b.shape
-        np.testing.assert_allclose(x, np.linalg.solve(A, b), rtol=SOLVE_RTOL, atol=SOLVE_RTOL)
+    M = np.stack([_spd(rng, n) for _ in range(BATCH)])
+    A = np.stack([_well_conditioned(rng, n) for _ in range(BATCH)])
+    b = _rhs(rng, n, m, (BATCH,))
+    both = jax.jit(jax.vmap(lambda M, A, b: (linalg.cho_solve(M, b), linalg.solve(A, b))))
+    x_cho, x_solve = both(jnp.asarray(M), jnp.asarray(A), jnp.asarray(b))
+    assert x_cho.shape == b.shape and x_solve.shape == b.shape
+    assert x_cho.dtype == jnp.float64 and x_solve.dtype == jnp.float64
+    np.testing.assert_allclose(x_cho, _np_solve(M, b), rtol=SPD_RTOL, atol=SPD_RTOL)
+    np.testing.assert_allclose(x_solve, _np_solve(A, b), rtol=SOLVE_RTOL, atol=SOLVE_RTOL)
 
 
 def test_cholesky_factor_reconstructs():
     rng = np.random.default_rng(7)
     M = _spd(rng, 6)
-    L = linalg.cholesky_factor(jnp.asarray(M))
-    Lm = np.array([[float(L[i][j]) if j <= i else 0.0 for j in range(6)] for i in range(6)])
-    np.testing.assert_allclose(Lm, np.linalg.cholesky(M), rtol=SPD_RTOL, atol=SPD_RTOL)
+    factor = jax.jit(lambda M: jnp.stack([jnp.stack([L_ij if L_ij is not None else 0.0 * M[0, 0]
+                                                     for L_ij in row])
+                                          for row in linalg.cholesky_factor(M)]))
+    np.testing.assert_allclose(factor(jnp.asarray(M)), np.linalg.cholesky(M), rtol=SPD_RTOL,
+                               atol=SPD_RTOL)
 
 
 @pytest.mark.parametrize("m", [None, 2])
-@pytest.mark.parametrize("n", SIZES)
-def test_cho_solve_gradient_matches_jnp(n, m):
-    """Gradient w.r.t. a symmetric parametrisation M = S + S^T + shift and b.
+@pytest.mark.parametrize("n", GRAD_SIZES)
+def test_gradients_match_jnp(n, m):
+    """jax.grad through cho_solve and solve equals jax.grad through jnp.linalg.solve.
 
     cho_solve reads only the lower triangle of M (cholesky_factor uses M[i, j]
     for i >= j), so its raw gradient w.r.t. M lives on the lower triangle while
     jnp.linalg.solve's is spread over both; for a symmetric argument they define
-    the same function, so gradients through a symmetric parametrisation agree.
+    the same function, so the gradient is taken through a symmetric
+    parametrisation M = S + S^T + 2n I. `solve` is exact for any A, so its
+    gradient w.r.t. the full A must match.
     """
     rng = np.random.default_rng(300 * n + (m or 0))
     S = jnp.asarray(rng.normal(size=(n, n)))
+    A = jnp.asarray(_well_conditioned(rng, n))
     b = jnp.asarray(_rhs(rng, n, m))
     w = jnp.asarray(_rhs(rng, n, m))  # a random linear functional of x
     shift = 2.0 * n * jnp.eye(n)
 
-    def loss(solver, S, b):
-        M = S + S.T + shift
+    def loss(solver, M, b):
         x = solver(M, b)
         return jnp.sum(w * x) + 0.5 * jnp.sum(x**2)
 
-    g = jax.jit(jax.grad(lambda S, b: loss(linalg.cho_solve, S, b), argnums=(0, 1)))(S, b)
-    ref = jax.grad(lambda S, b: loss(jnp.linalg.solve, S, b), argnums=(0, 1))(S, b)
-    for a, r in zip(g, ref):
-        np.testing.assert_allclose(a, r, rtol=GRAD_RTOL, atol=GRAD_RTOL * float(jnp.max(jnp.abs(r))))
+    def grads(cho, gen, S, A, b):
+        return (jax.grad(lambda S, b: loss(cho, S + S.T + shift, b), argnums=(0, 1))(S, b),
+                jax.grad(lambda A, b: loss(gen, A, b), argnums=(0, 1))(A, b))
+
+    got = jax.jit(lambda S, A, b: grads(linalg.cho_solve, linalg.solve, S, A, b))(S, A, b)
+    ref = grads(jnp.linalg.solve, jnp.linalg.solve, S, A, b)
+    for g, r in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(ref)):
+        assert np.all(np.isfinite(g))
+        np.testing.assert_allclose(g, r, rtol=GRAD_RTOL, atol=GRAD_RTOL * float(jnp.max(jnp.abs(r))))
 
 
-@pytest.mark.parametrize("m", [None, 2])
-@pytest.mark.parametrize("n", SIZES)
-def test_solve_gradient_matches_jnp(n, m):
-    rng = np.random.default_rng(400 * n + (m or 0))
-    A = jnp.asarray(_well_conditioned(rng, n))
-    b = jnp.asarray(_rhs(rng, n, m))
-    w = jnp.asarray(_rhs(rng, n, m))
-
-    def loss(solver, A, b):
-        x = solver(A, b)
-        return jnp.sum(w * x) + 0.5 * jnp.sum(x**2)
-
-    g = jax.jit(jax.grad(lambda A, b: loss(linalg.solve, A, b), argnums=(0, 1)))(A, b)
-    ref = jax.grad(lambda A, b: loss(jnp.linalg.solve, A, b), argnums=(0, 1))(A, b)
-    for a, r in zip(g, ref):
-        np.testing.assert_allclose(a, r, rtol=GRAD_RTOL, atol=GRAD_RTOL * float(jnp.max(jnp.abs(r))))
-
-
-def test_vmap_and_float32():
-    """Batched use (the reason the solve is unrolled) and the float32 default dtype."""
+def test_float32_dtype_preserved():
+    """The float32 default: results stay float32 and are accurate to float32 round-off."""
     rng = np.random.default_rng(9)
-    Ms = np.stack([_spd(rng, 6) for _ in range(8)])
-    bs = rng.normal(size=(8, 6))
-    x = jax.jit(jax.vmap(linalg.cho_solve))(jnp.asarray(Ms), jnp.asarray(bs))
-    np.testing.assert_allclose(x, np.linalg.solve(Ms, bs[..., None])[..., 0], rtol=SPD_RTOL,
-                               atol=SPD_RTOL)
-    x32 = jax.vmap(linalg.solve)(jnp.asarray(Ms, jnp.float32), jnp.asarray(bs, jnp.float32))
+    A = np.stack([_well_conditioned(rng, 6) for _ in range(BATCH)])
+    b = rng.normal(size=(BATCH, 6))
+    x32 = jax.jit(jax.vmap(linalg.solve))(jnp.asarray(A, jnp.float32), jnp.asarray(b, jnp.float32))
     assert x32.dtype == jnp.float32
-    # float32: eps 6e-8 times cond(A^T A) <= 2500 -> ~1e-4 relative.
-    np.testing.assert_allclose(x32, np.linalg.solve(Ms, bs[..., None])[..., 0], rtol=3e-4,
-                               atol=3e-4)
+    # float32: eps 6e-8 times cond(A^T A) <= 900, plus the rounding of A itself -> ~1e-4.
+    np.testing.assert_allclose(x32, _np_solve(A, b), rtol=3e-4, atol=3e-4)

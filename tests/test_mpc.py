@@ -270,7 +270,7 @@ def _general(order, p, Hp, Hc, Q, lam, Ts, **kw):
                         Q, lam, Ts, **kw)
 
 
-@pytest.mark.parametrize("solver", ["lapack", "unrolled"])
+@pytest.mark.parametrize("solver", ["lapack", "block"])
 @pytest.mark.parametrize("n", [1, 6])
 @pytest.mark.parametrize("Hp", [1, 5, 14, 50])
 def test_general_equals_closed_forms_at_hc1_lam0(solver, n, Hp):

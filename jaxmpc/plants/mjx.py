@@ -465,36 +465,113 @@ def substep_count(dt: float, timestep: float) -> int:
     return n
 
 
-def mjx_step(model: mjx.Model, data: mjx.Data, state: MjxState, ctrl: jax.Array,
-             n: int) -> MjxState:
-    """n MuJoCo steps (`mjx.step`) of `model` from `state` under constant ctrl.
+_RK4_A = (0.0, 0.5, 0.5, 1.0)  # stage i is evaluated at y0 + A[i] h k_{i-1}
+_RK4_B = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
 
-    `data` is any mjx.Data of the model (a template: only qpos, qvel,
-    qacc_warmstart and ctrl are set from the arguments; everything else is
-    recomputed by `mjx.forward`). Use this directly to batch over models with
-    explicit `in_axes`.
+
+def _integrate_pos(model: mjx.Model, qpos: jax.Array, qvel: jax.Array, h) -> jax.Array:
+    """MuJoCo's mj_integratePos: qpos (+) h qvel, quaternions right-multiplied
+    by exp(h omega_body) and renormalised (mju_quatIntegrate)."""
+    out, qi, vi = [], 0, 0
+
+    def quat(q, w):
+        q = cable_robot.quat_multiply(q, cable_robot.quat_exp(h * w))
+        return cable_robot.quat_normalize(q)
+
+    for jtype in np.asarray(model.jnt_type):
+        if jtype == mujoco.mjtJoint.mjJNT_FREE:
+            out += [qpos[qi:qi + 3] + h * qvel[vi:vi + 3], quat(qpos[qi + 3:qi + 7], qvel[vi + 3:vi + 6])]
+            qi, vi = qi + 7, vi + 6
+        elif jtype == mujoco.mjtJoint.mjJNT_BALL:
+            out.append(quat(qpos[qi:qi + 4], qvel[vi:vi + 3]))
+            qi, vi = qi + 4, vi + 3
+        else:  # hinge, slide
+            out.append(qpos[qi:qi + 1] + h * qvel[vi:vi + 1])
+            qi, vi = qi + 1, vi + 1
+    return jnp.concatenate(out)
+
+
+def _same_types(new, old):
+    """Casts `new` to the dtypes of `old`: mjx.forward returns a few integer
+    bookkeeping fields (tendon wrap addresses) as int64 where make_data made
+    int32, which a loop carry cannot take."""
+    return jax.tree_util.tree_map(lambda y, y0: y.astype(y0.dtype), new, old)
+
+
+def rk4_step(model: mjx.Model, d: mjx.Data) -> mjx.Data:
+    """One MuJoCo RK4 step, the same arithmetic as `mjx.step` with
+    integrator="RK4" (mjx.rungekutta4 / C mj_RungeKutta): four `mjx.forward`
+    stages, positions of stage i integrated from the step start with
+    A[i] h times the previous stage's velocity, then qvel += h sum_i B[i]
+    qacc_i and qpos (+)= h sum_i B[i] qvel_i.
+
+    The stages run in a rolled `lax.scan`, so the compiled program holds one
+    copy of `mjx.forward` (mjx.step holds four: the initial forward plus a
+    scan unrolled three times). On the CPU that compiles about 3x faster; the
+    results agree with MuJoCo C to rounding (tests/test_mjx.py). Models with
+    actuator activations (na > 0) are not supported here; use `mjx.step`.
+    """
+    if model.na:
+        raise NotImplementedError("rk4_step: activation states (na > 0); use mjx.step")
+    h = model.opt.timestep
+    zeros = jnp.zeros_like(d.qvel)
+
+    def stage(carry, ab):
+        kqvel, kqacc, sum_qvel, sum_qacc, x = carry
+        a, b = ab
+        qpos = jnp.where(a == 0, d.qpos, _integrate_pos(model, d.qpos, a * kqvel, h))
+        qvel = d.qvel + (a * h) * kqacc
+        x = _same_types(mjx.forward(model, x.replace(qpos=qpos, qvel=qvel)), x)
+        return (qvel, x.qacc, sum_qvel + b * qvel, sum_qacc + b * x.qacc, x), None
+
+    ab = (jnp.asarray(_RK4_A, d.qvel.dtype), jnp.asarray(_RK4_B, d.qvel.dtype))
+    (_, _, sum_qvel, sum_qacc, x), _ = jax.lax.scan(stage, (zeros, zeros, zeros, zeros, d), ab)
+    return x.replace(
+        qpos=_integrate_pos(model, d.qpos, sum_qvel, h),
+        qvel=d.qvel + sum_qacc * h,
+        qacc_warmstart=x.qacc,
+        time=d.time + h,
+    )
+
+
+def mjx_step(model: mjx.Model, data: mjx.Data, state: MjxState, ctrl: jax.Array,
+             n: int, use_mjx_step: bool = False) -> MjxState:
+    """n MuJoCo RK4 steps of `model` from `state` under constant ctrl.
+
+    Args:
+      model: an RK4 mjx.Model (possibly from `*_with_params`, possibly batched).
+      data: any mjx.Data of the model, used as a template: only qpos, qvel,
+        qacc_warmstart and ctrl come from the arguments, everything else is
+        recomputed by `mjx.forward`.
+      state: the state to advance; ctrl: (nu,) actuator controls.
+      n: number of MuJoCo steps (static).
+      use_mjx_step: step with `mjx.step` itself instead of `rk4_step` (same
+        result, about 3x slower to compile on the CPU).
+    Use this directly to batch over mjx.Models with explicit `in_axes`.
     """
     d = data.replace(
         qpos=state.qpos, qvel=state.qvel, qacc_warmstart=state.qacc_warmstart,
         ctrl=jnp.reshape(ctrl, data.ctrl.shape).astype(data.ctrl.dtype),
     )
+    one = mjx.step if use_mjx_step else rk4_step
 
     def body(_, x):
-        # mjx.step returns a few integer bookkeeping fields (tendon wrap
-        # addresses) as int64 where make_data made int32: keep the carry's types.
-        return jax.tree_util.tree_map(lambda y, y0: y.astype(y0.dtype), mjx.step(model, x), x)
+        return _same_types(one(model, x), x)
 
     d = body(0, d) if n == 1 else jax.lax.fori_loop(0, n, body, d)
     return MjxState(d.qpos, d.qvel, d.qacc_warmstart)
 
 
-def _make_step(model: mjx.Model, with_params: Callable) -> Callable:
+def _make_step(model: mjx.Model, with_params: Callable, use_mjx_step: bool) -> Callable:
+    if model.opt.integrator != mujoco.mjtIntegrator.mjINT_RK4:
+        raise ValueError("the MJX plants need an RK4 model (integrator=\"RK4\")")
     data = mjx.make_data(model)
     timestep = float(np.asarray(model.opt.timestep))
 
     def step(p, state: MjxState, torque: jax.Array, dt) -> MjxState:
         """Advances the plant by dt [s] (a Python float) under constant torque [N m]."""
-        return mjx_step(with_params(model, p), data, state, torque, substep_count(dt, timestep))
+        return mjx_step(with_params(model, p), data, state, torque,
+                        substep_count(dt, timestep), use_mjx_step)
 
     return step
 
@@ -520,6 +597,7 @@ def pendulum_plant(
     dt: float | None = None,
     substeps: int | None = None,
     model: mjx.Model | None = None,
+    use_mjx_step: bool = False,
 ) -> Plant:
     """The MJX pendulum behind the plant contract.
 
@@ -530,11 +608,13 @@ def pendulum_plant(
       substeps: MuJoCo RK4 steps per dt (default p.substeps, as the
         hand-written plant).
       model: an already compiled mjx.Model (from `pendulum_model`) to reuse.
+      use_mjx_step: integrate with `mjx.step` instead of the equivalent,
+        faster-compiling `rk4_step`.
     """
     if model is None:
         _, model = pendulum_model(p, dt, substeps)
-    return Plant(p, pendulum_initial_state, _make_step(model, pendulum_with_params),
-                 pendulum_joints)
+    step = _make_step(model, pendulum_with_params, use_mjx_step)
+    return Plant(p, pendulum_initial_state, step, pendulum_joints)
 
 
 # -------------------------------------------------------------- cable robot
@@ -587,12 +667,13 @@ def cable_robot_plant(
     dt: float | None = None,
     substeps: int | None = None,
     model: mjx.Model | None = None,
+    use_mjx_step: bool = False,
 ) -> Plant:
     """The MJX cable robot behind the plant contract (arguments as `pendulum_plant`)."""
     if model is None:
         _, model = cable_robot_model(p, dt, substeps)
-    return Plant(p, cable_robot_initial_state, _make_step(model, cable_robot_with_params),
-                 cable_robot_joints)
+    step = _make_step(model, cable_robot_with_params, use_mjx_step)
+    return Plant(p, cable_robot_initial_state, step, cable_robot_joints)
 
 
 # ------------------------------------------------------------------- export
@@ -644,5 +725,6 @@ __all__ = [
     "pendulum_model",
     "pendulum_plant",
     "pendulum_with_params",
+    "rk4_step",
     "substep_count",
 ]
