@@ -135,8 +135,10 @@ class SweepSpec:
 _TOP_KEYS = {"sweep", "grid", "random", "pid", "loop"}
 _SWEEP_KEYS = {"name", "plant", "backend", "task", "duration", "seed", "controllers",
                "samples", "chunk_size"}
-_LOOP_KEYS = {"quantize", "fk_iterations", "error_bound", "settle_band", "hp_max", "predictor",
-              "derivative", "anti_windup", "Hc"}
+_LOOP_TYPES = {"quantize": bool, "fk_iterations": int, "error_bound": (int, float),
+               "settle_band": (int, float), "hp_max": int, "predictor": str, "derivative": str,
+               "anti_windup": str, "Hc": int}
+_LOOP_KEYS = set(_LOOP_TYPES)
 _PID_KEYS = {"gains_file", "kp", "ki", "kd", "tau_f"}
 
 
@@ -271,6 +273,13 @@ def parse_spec(tree: dict, source: str = "", base_dir: Path | None = None) -> Sw
     for key in loop:
         if key not in _LOOP_KEYS:
             _fail(f"loop.{key}", f"unknown key; allowed: {sorted(_LOOP_KEYS)}")
+        _expect(loop, key, _LOOP_TYPES[key], "loop")
+    if not 1 <= loop.get("fk_iterations", 3) <= 50:
+        _fail("loop.fk_iterations", f"got {loop['fk_iterations']}; expected an integer in [1, 50]")
+    if not 1 <= loop.get("hp_max", 64) <= 4096:
+        _fail("loop.hp_max", f"got {loop['hp_max']}; expected an integer in [1, 4096]")
+    if loop.get("predictor", "published") not in ("published", "eq20"):
+        _fail("loop.predictor", f"got {loop['predictor']!r}; expected 'published' or 'eq20'")
     try:
         loop_config(plant, task, "mpc", duration, 500.0, backend, loop)
     except (TypeError, ValueError) as e:

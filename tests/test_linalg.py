@@ -22,9 +22,9 @@ GRAD_RTOL = 1e-10
 SIZES = [1, 2, 3, 4, 5, 6]
 RHS = [None, 3]  # None: b of shape (n,); m: b of shape (n, m)
 # Reverse-mode compile time of the unrolled factorisation grows steeply with n
-# (~10 s at n = 6 on a loaded 2-core CPU), so gradients are checked at fewer sizes,
-# always including the robot's n = 6.
-GRAD_SIZES = [1, 2, 3, 6]
+# (~4.5 CPU-s for one n = 6 case against ~0.3 s at n = 1), so gradients are checked
+# at fewer (n, m) cases, always including the robot's n = 6.
+GRAD_CASES = [(1, None), (2, None), (3, None), (3, 2), (6, None)]
 BATCH = 4  # random matrices per size, vmapped: one compile checks all of them
 
 
@@ -75,8 +75,7 @@ def test_cholesky_factor_reconstructs():
                                atol=SPD_RTOL)
 
 
-@pytest.mark.parametrize("m", [None, 2])
-@pytest.mark.parametrize("n", GRAD_SIZES)
+@pytest.mark.parametrize("n,m", GRAD_CASES)
 def test_gradients_match_jnp(n, m):
     """jax.grad through cho_solve and solve equals jax.grad through jnp.linalg.solve.
 
@@ -103,7 +102,7 @@ def test_gradients_match_jnp(n, m):
                 jax.grad(lambda A, b: loss(gen, A, b), argnums=(0, 1))(A, b))
 
     got = jax.jit(lambda S, A, b: grads(linalg.cho_solve, linalg.solve, S, A, b))(S, A, b)
-    ref = grads(jnp.linalg.solve, jnp.linalg.solve, S, A, b)
+    ref = jax.jit(lambda S, A, b: grads(jnp.linalg.solve, jnp.linalg.solve, S, A, b))(S, A, b)
     for g, r in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(ref)):
         assert np.all(np.isfinite(g))
         np.testing.assert_allclose(g, r, rtol=GRAD_RTOL, atol=GRAD_RTOL * float(jnp.max(jnp.abs(r))))

@@ -33,6 +33,13 @@ RTOL_F32 = 1e-5
 TS_VALUES = (2e-3, 1e-2)
 HP_VALUES = (1, 2, 7, 14, 50)
 
+# Jitted once per shape: Hp and Ts are traced, so the parametrized cases reuse
+# the compiled code (the eager entry points are exercised by the bad-input tests).
+_vel = jax.jit(mpc.velocity_control)
+_pos = jax.jit(mpc.position_control, static_argnames=("predictor",))
+_vel_preview = jax.jit(mpc.velocity_control_preview)
+_pos_preview = jax.jit(mpc.position_control_preview)
+
 
 def _rel(a, b):
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
@@ -164,7 +171,7 @@ def test_coefficients_batched_shape():
 @pytest.mark.parametrize("Hp", HP_VALUES)
 def test_velocity_law_is_lstsq_minimiser(n, Ts, Hp):
     p = _problem(100 * Hp + n, n)
-    u = mpc.velocity_control(p["M"], p["h_n"], p["K_tau"], p["qd"], p["r"], p["d"], Hp, Ts)
+    u = _vel(p["M"], p["h_n"], p["K_tau"], p["qd"], p["r"], p["d"], Hp, Ts)
     ref = _lstsq_single(p, 1, Hp, Ts, np.broadcast_to(p["r"], (Hp, n)))
     assert _rel(u, ref) < RTOL_LSTSQ
 
@@ -175,8 +182,8 @@ def test_velocity_law_is_lstsq_minimiser(n, Ts, Hp):
 @pytest.mark.parametrize("Hp", HP_VALUES)
 def test_position_law_is_lstsq_minimiser(predictor, n, Ts, Hp):
     p = _problem(100 * Hp + n + 7, n)
-    u = mpc.position_control(p["M"], p["h_n"], p["K_tau"], p["q"], p["qd"], p["r"], p["dr"],
-                             p["d"], Hp, Ts, predictor=predictor)
+    u = _pos(p["M"], p["h_n"], p["K_tau"], p["q"], p["qd"], p["r"], p["dr"], p["d"], Hp, Ts,
+             predictor=predictor)
     ref = _lstsq_single(p, 2, Hp, Ts, _linear_reference(p, Hp, predictor))
     assert _rel(u, ref) < RTOL_LSTSQ
 
@@ -184,12 +191,12 @@ def test_position_law_is_lstsq_minimiser(predictor, n, Ts, Hp):
 def test_predictors_differ_by_the_dr_coefficient():
     p = _problem(3, 6)
     args = (p["M"], p["h_n"], p["K_tau"], p["q"], p["qd"], p["r"], p["dr"], p["d"], 14, 2e-3)
-    u71 = mpc.position_control(*args)
-    u20 = mpc.position_control(*args, predictor="eq20")
+    u71 = _pos(*args)
+    u20 = _pos(*args, predictor="eq20")
     # (71) with r + dr in place of r is (20): r~(n) = r + n dr.
     shifted = list(args)
     shifted[5] = p["r"] + p["dr"]
-    assert _rel(mpc.position_control(*shifted), u20) < RTOL_SAME
+    assert _rel(_pos(*shifted), u20) < RTOL_SAME
     assert _rel(u71, u20) > 1e-3
 
 
@@ -227,32 +234,34 @@ def test_preview_laws_are_lstsq_minimisers(n, Hp):
     M, h, K = p["M"], p["h_n"], p["K_tau"]
     r_pos = np.cumsum(rng.normal(size=(mpc.HP_MAX, n)), axis=0) * 0.1  # nonlinear
     r_vel = rng.normal(size=(mpc.HP_MAX, n))
-    u = mpc.position_control_preview(M, h, K, p["q"], p["qd"], r_pos, p["d"], Hp, Ts)
+    u = _pos_preview(M, h, K, p["q"], p["qd"], r_pos, p["d"], Hp, Ts)
     assert _rel(u, _lstsq_single(p, 2, Hp, Ts, r_pos)) < RTOL_LSTSQ
-    u = mpc.velocity_control_preview(M, h, K, p["qd"], r_vel, p["d"], Hp, Ts)
+    u = _vel_preview(M, h, K, p["qd"], r_vel, p["d"], Hp, Ts)
     assert _rel(u, _lstsq_single(p, 1, Hp, Ts, r_vel)) < RTOL_LSTSQ
     # the keyword on the closed forms dispatches to the preview laws
-    u2 = mpc.velocity_control(M, h, K, p["qd"], None, p["d"], Hp, Ts, r_future=r_vel)
-    assert _rel(u2, u) < RTOL_SAME
+    if Hp == 14:  # the keyword on the closed forms dispatches to the preview laws
+        u2 = mpc.velocity_control(M, h, K, p["qd"], None, p["d"], Hp, Ts, r_future=r_vel)
+        assert _rel(u2, u) < RTOL_SAME
 
 
-@pytest.mark.parametrize("Hp", [1, 2, 14, 50])
 @pytest.mark.parametrize("predictor", ["published", "eq20"])
-def test_preview_reduces_to_closed_forms_on_linear_reference(Hp, predictor):
-    p = _problem(Hp, 6)
-    M, h, K, Ts = p["M"], p["h_n"], p["K_tau"], 2e-3
-    r_lin = _linear_reference(p, mpc.HP_MAX, predictor)
-    u_prev = mpc.position_control_preview(M, h, K, p["q"], p["qd"], r_lin, p["d"], Hp, Ts)
+def test_preview_reduces_to_closed_forms_on_linear_reference(predictor):
+    for Hp in (1, 2, 14, 50):
+        p = _problem(Hp, 6)
+        M, h, K, Ts = p["M"], p["h_n"], p["K_tau"], 2e-3
+        r_lin = _linear_reference(p, mpc.HP_MAX, predictor)
+        u_prev = _pos_preview(M, h, K, p["q"], p["qd"], r_lin, p["d"], Hp, Ts)
+        u_cf = _pos(M, h, K, p["q"], p["qd"], p["r"], p["dr"], p["d"], Hp, Ts,
+                    predictor=predictor)
+        assert _rel(u_prev, u_cf) < RTOL_SAME
+        r_const = np.broadcast_to(p["r"], (mpc.HP_MAX, 6))
+        u_prev = _vel_preview(M, h, K, p["qd"], r_const, p["d"], Hp, Ts)
+        u_cf = _vel(M, h, K, p["qd"], p["r"], p["d"], Hp, Ts)
+        assert _rel(u_prev, u_cf) < RTOL_SAME
     u_kw = mpc.position_control(M, h, K, p["q"], p["qd"], None, None, p["d"], Hp, Ts,
                                 r_future=r_lin)
-    u_cf = mpc.position_control(M, h, K, p["q"], p["qd"], p["r"], p["dr"], p["d"], Hp, Ts,
-                                predictor=predictor)
-    assert _rel(u_prev, u_cf) < RTOL_SAME
-    assert _rel(u_kw, u_cf) < RTOL_SAME
-    r_const = np.broadcast_to(p["r"], (mpc.HP_MAX, 6))
-    u_prev = mpc.velocity_control_preview(M, h, K, p["qd"], r_const, p["d"], Hp, Ts)
-    u_cf = mpc.velocity_control(M, h, K, p["qd"], p["r"], p["d"], Hp, Ts)
-    assert _rel(u_prev, u_cf) < RTOL_SAME
+    assert _rel(u_kw, _pos(M, h, K, p["q"], p["qd"], p["r"], p["dr"], p["d"], Hp, Ts,
+                           predictor=predictor)) < RTOL_SAME
 
 
 # ---------------------------------------------------------- general solver
@@ -270,24 +279,30 @@ def _general(order, p, Hp, Hc, Q, lam, Ts, **kw):
                         Q, lam, Ts, **kw)
 
 
-@pytest.mark.parametrize("solver", ["lapack", "block"])
 @pytest.mark.parametrize("n", [1, 6])
-@pytest.mark.parametrize("Hp", [1, 5, 14, 50])
-def test_general_equals_closed_forms_at_hc1_lam0(solver, n, Hp):
+def test_general_equals_closed_forms_at_hc1_lam0(n):
     """Holds for any SPD Q, not just Q = I: with lam = 0 and a fully actuated
     model the optimum zeroes the gradient for each joint separately."""
-    p = _problem(Hp + 31 * n, n)
-    M, h, K, Ts = p["M"], p["h_n"], p["K_tau"], 2e-3
     zero = np.zeros((n, n))
-    u_vel = mpc.velocity_control(M, h, K, p["qd"], p["r"], p["d"], Hp, Ts)
-    u_pos = mpc.position_control(M, h, K, p["q"], p["qd"], p["r"], p["dr"], p["d"], Hp, Ts)
-    for Q in (np.eye(n), _spd(p["rng"], n, cond=100.0)):
-        assert _rel(_general(1, p, Hp, 1, Q, zero, Ts, solver=solver), u_vel) < RTOL_SAME
-        assert _rel(_general(2, p, Hp, 1, Q, zero, Ts, solver=solver), u_pos) < RTOL_SAME
-    u20 = mpc.position_control(M, h, K, p["q"], p["qd"], p["r"], p["dr"], p["d"], Hp, Ts,
-                               predictor="eq20")
-    assert _rel(_general(2, p, Hp, 1, np.eye(n), zero, Ts, predictor="eq20", solver=solver),
-                u20) < RTOL_SAME
+    for Hp in (1, 5, 14, 50):
+        p = _problem(Hp + 31 * n, n)
+        M, h, K, Ts = p["M"], p["h_n"], p["K_tau"], 2e-3
+        u_vel = _vel(M, h, K, p["qd"], p["r"], p["d"], Hp, Ts)
+        u_pos = _pos(M, h, K, p["q"], p["qd"], p["r"], p["dr"], p["d"], Hp, Ts)
+        for Q in (np.eye(n), _spd(p["rng"], n, cond=100.0)):
+            assert _rel(_general(1, p, Hp, 1, Q, zero, Ts), u_vel) < RTOL_SAME
+            assert _rel(_general(2, p, Hp, 1, Q, zero, Ts), u_pos) < RTOL_SAME
+        u20 = _pos(M, h, K, p["q"], p["qd"], p["r"], p["dr"], p["d"], Hp, Ts, predictor="eq20")
+        assert _rel(_general(2, p, Hp, 1, np.eye(n), zero, Ts, predictor="eq20"), u20) < RTOL_SAME
+
+
+@pytest.mark.parametrize("n,Hc,Hp", [(6, 1, 14), (1, 3, 14)])
+def test_block_solver_equals_lapack(n, Hc, Hp):
+    p = _problem(Hc, n)
+    lam = 0.3 * _lam_scale(p, 2, 2e-3) * np.eye(n)
+    u_l = _general(2, p, Hp, Hc, np.eye(n), lam, 2e-3)
+    u_b = _general(2, p, Hp, Hc, np.eye(n), lam, 2e-3, solver="block")
+    assert _rel(u_b, u_l) < RTOL_SAME
 
 
 def _lam_scale(p, order, Ts):
@@ -296,12 +311,12 @@ def _lam_scale(p, order, Ts):
     return 1.0 / np.linalg.norm(B, 2) ** 2
 
 
-GENERAL_CASES = [(2, 2), (2, 9), (3, 3), (3, 14), (5, 40), (8, 50)]
+# (n, Hc, Hp): Hp = Hc is the smallest valid horizon; each (n, Hc) compiles once.
+GENERAL_CASES = [(6, 2, 2), (6, 2, 9), (6, 5, 5), (6, 5, 40), (1, 3, 14), (1, 3, 50)]
 
 
 @pytest.mark.parametrize("order", [1, 2])
-@pytest.mark.parametrize("n", [1, 6])
-@pytest.mark.parametrize("Hc,Hp", GENERAL_CASES)
+@pytest.mark.parametrize("n,Hc,Hp", GENERAL_CASES)
 def test_general_equals_dense_lstsq(order, n, Hc, Hp):
     p = _problem(1000 * Hc + Hp + 10 * n + order, n)
     rng, Ts = p["rng"], 2e-3
@@ -320,14 +335,14 @@ def test_general_equals_dense_lstsq(order, n, Hc, Hp):
 def test_general_lam0_independent_of_q(order):
     p = _problem(77, 6)
     zero = np.zeros((6, 6))
-    u_eye = _general(order, p, 20, 4, np.eye(6), zero, 2e-3)
-    u_q = _general(order, p, 20, 4, _spd(p["rng"], 6, cond=1e3), zero, 2e-3)
+    u_eye = _general(order, p, 20, 5, np.eye(6), zero, 2e-3)
+    u_q = _general(order, p, 20, 5, _spd(p["rng"], 6, cond=1e3), zero, 2e-3)
     assert _rel(u_q, u_eye) < 1e-9  # Cholesky of a cond-1e3 Q changes rounding only
 
 
 def test_general_position_preview_equals_dense_lstsq():
     p = _problem(9, 6)
-    rng, Ts, Hp, Hc = p["rng"], 2e-3, 20, 3
+    rng, Ts, Hp, Hc = p["rng"], 2e-3, 20, 2
     r_future = p["r"] + np.cumsum(rng.normal(size=(mpc.HP_MAX, 6)), axis=0) * 0.01
     Q, lam = np.eye(6), 0.3 * _lam_scale(p, 2, Ts) * np.eye(6)
     u = _general(2, p, Hp, Hc, Q, lam, Ts, r_future=r_future)
@@ -337,9 +352,9 @@ def test_general_position_preview_equals_dense_lstsq():
 
 def test_general_u_max_clips():
     p = _problem(13, 6)
-    u = _general(2, p, 14, 3, np.eye(6), np.zeros((6, 6)), 2e-3)
+    u = _general(2, p, 14, 2, np.eye(6), np.zeros((6, 6)), 2e-3)
     bound = 0.5 * float(np.max(np.abs(u)))
-    uc = _general(2, p, 14, 3, np.eye(6), np.zeros((6, 6)), 2e-3, u_max=bound)
+    uc = _general(2, p, 14, 2, np.eye(6), np.zeros((6, 6)), 2e-3, u_max=bound)
     np.testing.assert_allclose(uc, np.clip(u, -bound, bound), rtol=1e-15)
 
 
@@ -365,8 +380,9 @@ def test_position_law_gradient_wrt_real_horizon():
     def f(Hp):
         return jnp.dot(w, mpc.position_control(**args, Hp=Hp, Ts=2e-3))
 
+    grad = jax.jit(jax.grad(f))
     for Hp in (1.5, 3.7, 14.0, 30.2):
-        g = jax.grad(f)(Hp)
+        g = grad(Hp)
         fd = (f(Hp + 1e-5) - f(Hp - 1e-5)) / 2e-5
         np.testing.assert_allclose(g, fd, rtol=RTOL_FD)
 
@@ -398,13 +414,12 @@ def test_jit_vmap_over_horizons_equals_per_item():
     preview = jax.jit(jax.vmap(lambda hp: mpc.position_control_preview(
         M, h, K, p["q"], p["qd"], r_future, p["d"], hp, Ts)))(Hps)
     for i, hp in enumerate(np.asarray(Hps)):
-        one = mpc.position_control(M, h, K, p["q"], p["qd"], p["r"], p["dr"], p["d"], hp, Ts)
+        one = _pos(M, h, K, p["q"], p["qd"], p["r"], p["dr"], p["d"], hp, Ts)
         assert _rel(closed[i], one) < RTOL_SAME
-        g1 = mpc.general_position_control(M, h, K, p["q"], p["qd"], p["r"], p["dr"], p["d"],
-                                          p["u_prev"], np.floor(hp), 1, np.eye(6), lam, Ts)
+        # the masked laws act with floor(Hp)
+        g1 = _general(2, p, np.floor(hp), 1, np.eye(6), lam, Ts)
         assert _rel(general[i], g1) < RTOL_SAME
-        pv = mpc.position_control_preview(M, h, K, p["q"], p["qd"], r_future, p["d"],
-                                          np.floor(hp), Ts)
+        pv = _pos_preview(M, h, K, p["q"], p["qd"], r_future, p["d"], np.floor(hp), Ts)
         assert _rel(preview[i], pv) < RTOL_SAME
 
 
@@ -415,8 +430,8 @@ def test_vmap_over_states_equals_per_item():
     out = jax.vmap(lambda M, h, K, q, qd, r, dr, d: mpc.position_control(
         M, h, K, q, qd, r, dr, d, 14, 2e-3))(*stack.values())
     for i, q in enumerate(probs):
-        one = mpc.position_control(q["M"], q["h_n"], q["K_tau"], q["q"], q["qd"], q["r"],
-                                   q["dr"], q["d"], 14, 2e-3)
+        one = _pos(q["M"], q["h_n"], q["K_tau"], q["q"], q["qd"], q["r"], q["dr"], q["d"], 14,
+                   2e-3)
         assert _rel(out[i], one) < RTOL_SAME
 
 
@@ -500,7 +515,7 @@ def test_traced_invalid_horizon_is_finite_and_flagged():
     p = _problem(0, 6)
     Hps = jnp.array([0.0, 2.0, 14.0, 80.0])
     f = jax.jit(jax.vmap(lambda hp: mpc.general_position_control(
-        **_gen_args(p, Hp=hp, Hc=3, lam=1e-9 * np.eye(6)))))
+        **_gen_args(p, Hp=hp, Hc=3, lam=np.zeros((6, 6))))))
     assert np.all(np.isfinite(f(Hps)))
     np.testing.assert_array_equal(mpc.horizon_is_valid(Hps, Hc=3, Hp_max=64),
                                   [False, False, True, False])

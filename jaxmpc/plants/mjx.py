@@ -125,6 +125,10 @@ _EE = 1  # cable-robot end-effector body id
 _B_SITES = slice(0, N_CABLES)  # world sites b_i come first (world body)
 _A_SITES = slice(N_CABLES, 2 * N_CABLES)  # then the end-effector sites a_i
 
+# MuJoCo (C and MJX) solves a frictionloss row whose bound is 0 as an equality
+# row, which locks the joint; a present row therefore keeps at least this bound.
+MIN_FRICTIONLOSS = 1e-12  # [N m]: 1e-10 of the default F_c, far below any effect tested
+
 
 class Plant(NamedTuple):
     """A simulated plant behind the plant contract.
@@ -352,9 +356,10 @@ def pendulum_model(
 
     Args:
       friction_row: keep the joint's frictionloss constraint row in the MJX
-        model even when p.coulomb_friction == 0 (its bound is then 0, so it
-        applies no force). MJX decides at `put_model` time which rows exist,
-        so without the row a batch could not vary the Coulomb friction.
+        model even when p.coulomb_friction == 0 (its bound is then
+        MIN_FRICTIONLOSS = 1e-12 N m: a zero bound would lock the joint).
+        MJX decides at `put_model` time which rows exist, so without the row
+        a batch could not vary the Coulomb friction.
     Returns:
       (mujoco.MjModel from `pendulum_mjcf(p, dt, substeps)`, mjx.Model).
     """
@@ -364,9 +369,10 @@ def pendulum_model(
     if friction_row and mjm.dof_frictionloss[0] == 0:
         src = copy.copy(mjm)
         src.dof_frictionloss[:] = 1.0
-    m = mjx.put_model(src)
-    m = m.replace(dof_frictionloss=jnp.asarray(mjm.dof_frictionloss, m.dof_damping.dtype))
-    return mjm, m
+        m = mjx.put_model(src)
+        floss = np.full_like(mjm.dof_frictionloss, MIN_FRICTIONLOSS)
+        return mjm, m.replace(dof_frictionloss=jnp.asarray(floss, m.dof_damping.dtype))
+    return mjm, mjx.put_model(src)
 
 
 def cable_robot_model(
@@ -400,7 +406,8 @@ def pendulum_with_params(model: mjx.Model, p: PendulumParams) -> mjx.Model:
 
     `p` may be traced (vmapped, differentiated). Fields written: body_mass,
     body_subtreemass, body_ipos (l_c), body_inertia (I_pivot - m l_c^2),
-    dof_armature (rotor inertia), dof_damping (V), dof_frictionloss (F_c),
+    dof_armature (rotor inertia), dof_damping (V), dof_frictionloss (F_c,
+    at least MIN_FRICTIONLOSS),
     dof_invweight0 (1 / total inertia, which scales the friction row's
     softness as MuJoCo's mj_setConst would) and opt.gravity.
     Unused by MJX: torque_constant, current_limit, encoder, coulomb_velocity_scale.
@@ -419,7 +426,8 @@ def pendulum_with_params(model: mjx.Model, p: PendulumParams) -> mjx.Model:
         body_inertia=model.body_inertia.at[_LINK].set(jnp.stack([ic, ic, ic])),
         dof_armature=jnp.reshape(_like(p.rotor_inertia, ref), (1,)),
         dof_damping=jnp.reshape(_like(p.viscous_friction, ref), (1,)),
-        dof_frictionloss=jnp.reshape(_like(p.coulomb_friction, ref), (1,)),
+        dof_frictionloss=jnp.reshape(
+            jnp.maximum(_like(p.coulomb_friction, ref), MIN_FRICTIONLOSS), (1,)),
         dof_invweight0=jnp.reshape(1.0 / total, (1,)),
         opt=model.opt.replace(gravity=jnp.stack([zero, zero, -_like(p.gravity, ref)])),
     )

@@ -1,0 +1,183 @@
+"""Sweeps: spec validation, batched == unbatched, resume after SIGKILL, sharding."""
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+import pytest
+
+from jaxmpc import rollout as ro
+from jaxmpc import sweep
+
+SPEC = """
+[sweep]
+name = "tiny"
+plant = "pendulum"
+task = "velocity"
+duration = 0.2
+controllers = ["mpc", "pid"]
+samples = 2
+seed = 3
+chunk_size = 4
+
+[grid]
+Hp = [2, 6]
+"model.inertia_pivot" = [-0.3, 0.2]
+
+[random]
+"payload.mass" = { dist = "uniform", low = 0.0, high = 0.05 }
+"sensor.noise_std" = { dist = "loguniform", low = 1e-5, high = 1e-3 }
+"""
+
+
+def _write(tmp_path, text=SPEC, name="spec.toml"):
+    path = tmp_path / name
+    path.write_text(textwrap.dedent(text))
+    return path
+
+
+def _replace(old, new):
+    assert old in SPEC
+    return SPEC.replace(old, new)
+
+
+BAD_SPECS = [
+    ("unknown top-level table", SPEC + "\n[extra]\nx = 1\n", "extra"),
+    ("unknown sweep key", _replace('seed = 3', 'seed = 3\nsped = 1'), "sweep.sped"),
+    ("wrong type", _replace('duration = 0.2', 'duration = "long"'), "sweep.duration"),
+    ("out-of-range duration", _replace('duration = 0.2', 'duration = -1.0'), "sweep.duration"),
+    ("unknown plant", _replace('"pendulum"', '"crane"'), "sweep.plant"),
+    ("unknown task", _replace('"velocity"', '"force"'), "sweep.task"),
+    ("unknown controller", _replace('["mpc", "pid"]', '["mpc", "lqr"]'), "sweep.controllers"),
+    ("empty controllers", _replace('["mpc", "pid"]', '[]'), "sweep.controllers"),
+    ("empty axis", _replace('Hp = [2, 6]', 'Hp = []'), "grid.Hp"),
+    ("axis not a list", _replace('Hp = [2, 6]', 'Hp = 4'), "grid.Hp"),
+    ("Hp below 1", _replace('Hp = [2, 6]', 'Hp = [0, 6]'), "grid.Hp"),
+    ("relative error below -95 %", _replace('[-0.3, 0.2]', '[-1.5, 0.2]'), "grid.model.inertia_pivot"),
+    ("unknown parameter", _replace('"model.inertia_pivot"', '"model.colour"'), "grid.model.colour"),
+    ("robot-only parameter", _replace('"model.inertia_pivot"', '"model.geometry_mm"'),
+     "grid.model.geometry_mm"),
+    ("unknown distribution", _replace('dist = "uniform"', 'dist = "cauchy"'), "random.payload.mass.dist"),
+    ("high below low", _replace('low = 0.0, high = 0.05', 'low = 0.05, high = 0.0'),
+     "random.payload.mass.high"),
+    ("negative payload", _replace('low = 0.0, high = 0.05', 'low = -1.0, high = 0.05'),
+     "grid.payload.mass"),
+    ("loguniform from zero", _replace('low = 1e-5, high = 1e-3', 'low = 0.0, high = 1e-3'),
+     "random.sensor.noise_std.low"),
+    ("bad static value", _replace('Hp = [2, 6]', 'Hp = [2, 6]\ndisturbance = ["psychic"]'),
+     "grid.disturbance"),
+    ("unknown loop key", SPEC + '\n[loop]\nquantise = true\n', "loop.quantise"),
+    ("bad loop value", SPEC + '\n[loop]\nfk_iterations = "three"\n', "loop"),
+    ("negative pid gain", SPEC + '\n[pid]\nkp = -1.0\nki = 1.0\nkd = 0.0\n', "pid.kp"),
+    ("missing pid gain", SPEC + '\n[pid]\nkp = 1.0\nki = 1.0\n', "pid.kd"),
+    ("missing gains file", SPEC + '\n[pid]\ngains_file = "nope.toml"\n', "pid.gains_file"),
+    ("bad TOML", SPEC + "\n[[[\n", "not valid TOML"),
+]
+
+
+@pytest.mark.parametrize("label,text,field", BAD_SPECS, ids=[b[0] for b in BAD_SPECS])
+def test_bad_spec_names_the_field(tmp_path, label, text, field):
+    with pytest.raises(ValueError, match=field.replace(".", r"\.")):
+        sweep.load_spec(_write(tmp_path, text))
+
+
+def test_variant_table_is_deterministic_and_complete(tmp_path):
+    spec = sweep.load_spec(_write(tmp_path))
+    a, b = sweep.variant_table(spec), sweep.variant_table(spec)
+    assert spec.n_variants == 2 * 2 * 2
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k])
+    assert sorted(set(zip(a["Hp"], a["model.inertia_pivot"]))) == [
+        (2.0, -0.3), (2.0, 0.2), (6.0, -0.3), (6.0, 0.2)]
+
+
+def test_rows_equal_unbatched_rollouts(tmp_path):
+    spec = sweep.load_spec(_write(tmp_path))
+    result = sweep.run_sweep(spec, tmp_path / "out", progress=False)
+    df = pd.read_parquet(result.table_path)
+    assert len(df) == spec.n_variants * 2
+    assert set(df["status"]) <= set(sweep.STATUSES)
+    table = sweep.variant_table(spec)
+    dtype = jnp.result_type(float)
+    for controller in spec.controllers:
+        cfg = sweep.loop_config(spec.plant, spec.task, controller, spec.duration, 500.0,
+                                spec.backend, spec.loop)
+        base = sweep.base_scenario(spec, cfg)
+        run = jax.jit(lambda values: ro.rollout(cfg, sweep.build_scenario(spec, cfg, base, values)))
+        for i in (0, 3, 6):
+            values = {a: jnp.asarray(table[a][i], dtype) for a in ("Hp", "model.inertia_pivot",
+                                                                    "payload.mass", "sensor.noise_std")}
+            values["variant"] = jnp.asarray(i, jnp.int32)
+            cols = sweep.metric_columns(jax.tree_util.tree_map(lambda x: np.asarray(x)[None],
+                                                               run(values)), cfg)
+            row = df[(df["controller"] == controller) & (df["variant"] == i)].iloc[0]
+            for name in ("rms_error", "max_error", "rms_du", "sse", "rms_current"):
+                # Same function, batched or not: XLA may reassociate the vmapped
+                # reductions, so equality is to a few float64 ulps, not bitwise.
+                np.testing.assert_allclose(row[name], cols[name][0], rtol=1e-12, atol=1e-15)
+            assert row["status"] == cols["status"][0]
+
+
+def test_existing_output_needs_force(tmp_path):
+    spec = sweep.load_spec(_write(tmp_path))
+    out = tmp_path / "out"
+    out.mkdir()
+    with pytest.raises(FileExistsError, match="--force"):
+        sweep.run_sweep(spec, out, progress=False)
+
+
+_RUNNER = """
+import sys
+from jaxmpc import sweep
+spec = sweep.load_spec(sys.argv[1])
+sweep.run_sweep(spec, sys.argv[2], resume=len(sys.argv) > 3, progress=False)
+"""
+
+
+def _run(args, env=None, **kw):
+    return subprocess.Popen([sys.executable, "-c", _RUNNER, *map(str, args)],
+                            env={**os.environ, **(env or {})}, **kw)
+
+
+def test_sigkill_then_resume_is_bit_identical(tmp_path):
+    spec_path = _write(tmp_path)
+    reference = _run([spec_path, tmp_path / "ref"])
+    victim = _run([spec_path, tmp_path / "killed"])
+    chunks = tmp_path / "killed" / "chunks"
+    deadline = time.time() + 240
+    while time.time() < deadline and not (chunks.exists() and any(chunks.glob("*.parquet"))):
+        time.sleep(0.05)
+    victim.send_signal(signal.SIGKILL)
+    victim.wait()
+    assert reference.wait() == 0
+    n_before = len(list(chunks.glob("*.parquet")))
+    assert 1 <= n_before < 4, "the kill should land mid-sweep (4 chunks in all)"
+    assert not (tmp_path / "killed" / "results.parquet").exists()
+    resumed = _run([spec_path, tmp_path / "killed", "--resume"])
+    assert resumed.wait() == 0
+    a = pd.read_parquet(tmp_path / "ref" / "results.parquet")
+    b = pd.read_parquet(tmp_path / "killed" / "results.parquet")
+    pd.testing.assert_frame_equal(a, b, check_exact=True)
+
+
+def test_sharded_over_four_cpu_devices_matches_one(tmp_path):
+    spec_path = _write(tmp_path)
+    x64 = {"JAX_ENABLE_X64": "1"}
+    env = {"XLA_FLAGS": "--xla_force_host_platform_device_count=4", **x64}
+    assert _run([spec_path, tmp_path / "four"], env=env).wait() == 0
+    assert _run([spec_path, tmp_path / "one"], env=x64).wait() == 0
+    meta = (tmp_path / "four" / "meta.json").read_text()
+    assert meta.count("TFRT_CPU") == 4 or meta.count("cpu") >= 4
+    a = pd.read_parquet(tmp_path / "four" / "results.parquet")
+    b = pd.read_parquet(tmp_path / "one" / "results.parquet")
+    # Sharding splits the batch, not any per-variant arithmetic; a different
+    # per-device batch may vectorise reductions differently: float64 ulps.
+    pd.testing.assert_frame_equal(a, b, check_exact=False, rtol=1e-12)
