@@ -85,7 +85,7 @@ def test_small_oscillation_period():
     J = float(p.inertia_pivot + p.rotor_inertia)
     expected = 2 * np.pi * np.sqrt(J / float(p.mass * p.gravity * p.com_distance))
     n = int(3.5 * expected / DT)  # three and a half periods
-    _, q = _rollout_jit(p, pendulum.initial_state(p, q=1e-3), jnp.zeros((n, 1)))
+    final, q = _rollout_jit(p, pendulum.initial_state(p, q=1e-3), jnp.zeros((n, 1)))
     q = np.concatenate([[1e-3], np.asarray(q)])
     t = DT * np.arange(n + 1)
     # Downward zero crossings (q goes + to -), located by linear interpolation.
@@ -94,8 +94,11 @@ def test_small_oscillation_period():
     assert len(crossings) >= 3
     periods = np.diff(crossings)
     np.testing.assert_allclose(periods, expected, rtol=PERIOD_RTOL)
-    # Amplitude is conserved without friction (no numerical damping to speak of).
-    np.testing.assert_allclose(np.max(np.abs(q[-200:])), 1e-3, rtol=1e-5)
+    # Amplitude sqrt(q^2 + (qd/omega)^2) is conserved without friction (RK4's
+    # damping at omega h = 6e-3 is ~(omega h)^6/144 per step, negligible).
+    omega = 2 * np.pi / expected
+    amplitude = np.hypot(float(final.q[0]), float(final.qd[0]) / omega)
+    np.testing.assert_allclose(amplitude, 1e-3, rtol=PERIOD_RTOL)
 
 
 @pytest.mark.parametrize("q0", [0.0, 0.5, -2.0])
