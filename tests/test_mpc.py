@@ -399,17 +399,28 @@ def test_velocity_law_gradient_wrt_real_horizon():
     np.testing.assert_allclose(g, (f(4.5 + 1e-5) - f(4.5 - 1e-5)) / 2e-5, rtol=RTOL_FD)
 
 
+# One compiled batched general solver (Hc = 2, vmapped over Hp), shared by tests.
+_HC_BATCHED = 2
+_general_over_hp = jax.jit(jax.vmap(
+    lambda M, h, K, q, qd, r, dr, d, up, hp, Q, lam, Ts: mpc.general_position_control(
+        M, h, K, q, qd, r, dr, d, up, hp, _HC_BATCHED, Q, lam, Ts),
+    in_axes=(None,) * 9 + (0, None, None, None)))
+
+
+def _general_hp_batch(p, Hps, Q, lam, Ts):
+    keys = ("M", "h_n", "K_tau", "q", "qd", "r", "dr", "d", "u_prev")
+    return _general_over_hp(*(p[k] for k in keys), Hps, Q, lam, Ts)
+
+
 def test_jit_vmap_over_horizons_equals_per_item():
     p = _problem(23, 6)
     M, h, K, Ts = p["M"], p["h_n"], p["K_tau"], 2e-3
-    Hps = jnp.array([1.0, 2.0, 3.5, 14.0, 50.0])
+    Hps = jnp.array([2.0, 3.5, 14.0, 50.0])
 
     closed = jax.jit(jax.vmap(lambda hp: mpc.position_control(
         M, h, K, p["q"], p["qd"], p["r"], p["dr"], p["d"], hp, Ts)))(Hps)
     lam = 0.3 * _lam_scale(p, 2, Ts) * np.eye(6)
-    general = jax.jit(jax.vmap(lambda hp: mpc.general_position_control(
-        M, h, K, p["q"], p["qd"], p["r"], p["dr"], p["d"], p["u_prev"], hp, 1, np.eye(6), lam,
-        Ts)))(Hps)
+    general = _general_hp_batch(p, Hps, np.eye(6), lam, Ts)
     r_future = _linear_reference(p, mpc.HP_MAX)
     preview = jax.jit(jax.vmap(lambda hp: mpc.position_control_preview(
         M, h, K, p["q"], p["qd"], r_future, p["d"], hp, Ts)))(Hps)
@@ -417,7 +428,7 @@ def test_jit_vmap_over_horizons_equals_per_item():
         one = _pos(M, h, K, p["q"], p["qd"], p["r"], p["dr"], p["d"], hp, Ts)
         assert _rel(closed[i], one) < RTOL_SAME
         # the masked laws act with floor(Hp)
-        g1 = _general(2, p, np.floor(hp), 1, np.eye(6), lam, Ts)
+        g1 = _general(2, p, np.floor(hp), _HC_BATCHED, np.eye(6), lam, Ts)
         assert _rel(general[i], g1) < RTOL_SAME
         pv = _pos_preview(M, h, K, p["q"], p["qd"], r_future, p["d"], np.floor(hp), Ts)
         assert _rel(preview[i], pv) < RTOL_SAME
@@ -427,8 +438,8 @@ def test_vmap_over_states_equals_per_item():
     probs = [_problem(s, 6) for s in range(4)]
     stack = {k: np.stack([q[k] for q in probs]) for k in ("M", "h_n", "K_tau", "q", "qd", "r",
                                                           "dr", "d")}
-    out = jax.vmap(lambda M, h, K, q, qd, r, dr, d: mpc.position_control(
-        M, h, K, q, qd, r, dr, d, 14, 2e-3))(*stack.values())
+    out = jax.jit(jax.vmap(lambda M, h, K, q, qd, r, dr, d: mpc.position_control(
+        M, h, K, q, qd, r, dr, d, 14, 2e-3)))(*stack.values())
     for i, q in enumerate(probs):
         one = _pos(q["M"], q["h_n"], q["K_tau"], q["q"], q["qd"], q["r"], q["dr"], q["d"], 14,
                    2e-3)
@@ -513,11 +524,10 @@ def test_bad_torque_constant():
 
 def test_traced_invalid_horizon_is_finite_and_flagged():
     p = _problem(0, 6)
-    Hps = jnp.array([0.0, 2.0, 14.0, 80.0])
-    f = jax.jit(jax.vmap(lambda hp: mpc.general_position_control(
-        **_gen_args(p, Hp=hp, Hc=3, lam=np.zeros((6, 6))))))
-    assert np.all(np.isfinite(f(Hps)))
-    np.testing.assert_array_equal(mpc.horizon_is_valid(Hps, Hc=3, Hp_max=64),
+    Hps = jnp.array([0.0, 1.0, 14.0, 80.0])
+    u = _general_hp_batch(p, Hps, np.eye(6), np.zeros((6, 6)), 2e-3)
+    assert np.all(np.isfinite(u))
+    np.testing.assert_array_equal(mpc.horizon_is_valid(Hps, Hc=_HC_BATCHED, Hp_max=64),
                                   [False, False, True, False])
     g = jax.jit(jax.vmap(lambda hp: mpc.position_control(**_pos_args(p, Hp=hp))))
     assert np.all(np.isfinite(g(Hps)))

@@ -506,18 +506,45 @@ def _same_types(new, old):
     return jax.tree_util.tree_map(lambda y, y0: y.astype(y0.dtype), new, old)
 
 
+def _rotational_dofs(model: mjx.Model) -> list[int]:
+    """First dof of each ball joint and of each free joint's rotation (static)."""
+    out = []
+    for jtype, adr in zip(np.asarray(model.jnt_type), np.asarray(model.jnt_dofadr)):
+        if jtype == mujoco.mjtJoint.mjJNT_FREE:
+            out.append(int(adr) + 3)
+        elif jtype == mujoco.mjtJoint.mjJNT_BALL:
+            out.append(int(adr))
+    return out
+
+
+def _dexp_inv(model: mjx.Model, phi: jax.Array, qvel: jax.Array) -> jax.Array:
+    """qvel with each rotational block w replaced by the Lie-algebra rate
+    w + phi x w / 2 + phi x (phi x w) / 12 of q = q0 exp(phi) (third order)."""
+    for i in _rotational_dofs(model):
+        p, w = phi[i:i + 3], qvel[i:i + 3]
+        c = jnp.cross(p, w)
+        qvel = qvel.at[i:i + 3].set(w + 0.5 * c + jnp.cross(p, c) / 12.0)
+    return qvel
+
+
 def rk4_step(model: mjx.Model, d: mjx.Data) -> mjx.Data:
-    """One MuJoCo RK4 step, the same arithmetic as `mjx.step` with
-    integrator="RK4" (mjx.rungekutta4 / C mj_RungeKutta): four `mjx.forward`
-    stages, positions of stage i integrated from the step start with
-    A[i] h times the previous stage's velocity, then qvel += h sum_i B[i]
-    qacc_i and qpos (+)= h sum_i B[i] qvel_i.
+    """One RK4 step of MuJoCo C 4.0.1 (`mj_RungeKutta`), on `mjx.forward`.
+
+    Four `mjx.forward` stages; stage i sits at qpos0 (+) A[i] h k_{i-1},
+    qvel0 + A[i] h qacc_{i-1}; then qvel += h sum_i B[i] qacc_i and
+    qpos (+)= h sum_i B[i] k_i. For hinge and slide joints k_i is the stage
+    velocity. For free and ball joints the orientation is q0 exp(phi) and k_i
+    is the Lie-algebra rate dexp^-1_phi(omega_i) (Runge-Kutta-Munthe-Kaas),
+    which keeps the orientation 4th order. This is what MuJoCo C 4.0.1 does
+    (it matches `mujoco.mj_step` bit for bit in one step on the robot;
+    tests/test_mjx.py checks trajectories). MJX 3.17's own `mjx.step` skips
+    the dexp^-1 term, which makes its orientation only 2nd order (its error
+    drops 4x, not 16x, when h halves), so it drifts from MuJoCo C by ~1e-8
+    over a second of the robot's motion.
 
     The stages run in a rolled `lax.scan`, so the compiled program holds one
-    copy of `mjx.forward` (mjx.step holds four: the initial forward plus a
-    scan unrolled three times). On the CPU that compiles about 3x faster; the
-    results agree with MuJoCo C to rounding (tests/test_mjx.py). Models with
-    actuator activations (na > 0) are not supported here; use `mjx.step`.
+    copy of `mjx.forward` (mjx.step holds four): about 2x faster to compile
+    on the CPU. Models with activation states (na > 0) are not supported.
     """
     if model.na:
         raise NotImplementedError("rk4_step: activation states (na > 0); use mjx.step")
@@ -525,17 +552,19 @@ def rk4_step(model: mjx.Model, d: mjx.Data) -> mjx.Data:
     zeros = jnp.zeros_like(d.qvel)
 
     def stage(carry, ab):
-        kqvel, kqacc, sum_qvel, sum_qacc, x = carry
+        k, kqacc, sum_k, sum_qacc, x = carry
         a, b = ab
-        qpos = jnp.where(a == 0, d.qpos, _integrate_pos(model, d.qpos, a * kqvel, h))
+        phi = (a * h) * k
+        qpos = jnp.where(a == 0, d.qpos, _integrate_pos(model, d.qpos, a * k, h))
         qvel = d.qvel + (a * h) * kqacc
         x = _same_types(mjx.forward(model, x.replace(qpos=qpos, qvel=qvel)), x)
-        return (qvel, x.qacc, sum_qvel + b * qvel, sum_qacc + b * x.qacc, x), None
+        k = _dexp_inv(model, phi, qvel)
+        return (k, x.qacc, sum_k + b * k, sum_qacc + b * x.qacc, x), None
 
     ab = (jnp.asarray(_RK4_A, d.qvel.dtype), jnp.asarray(_RK4_B, d.qvel.dtype))
-    (_, _, sum_qvel, sum_qacc, x), _ = jax.lax.scan(stage, (zeros, zeros, zeros, zeros, d), ab)
+    (_, _, sum_k, sum_qacc, x), _ = jax.lax.scan(stage, (zeros, zeros, zeros, zeros, d), ab)
     return x.replace(
-        qpos=_integrate_pos(model, d.qpos, sum_qvel, h),
+        qpos=_integrate_pos(model, d.qpos, sum_k, h),
         qvel=d.qvel + sum_qacc * h,
         qacc_warmstart=x.qacc,
         time=d.time + h,
@@ -553,8 +582,9 @@ def mjx_step(model: mjx.Model, data: mjx.Data, state: MjxState, ctrl: jax.Array,
         recomputed by `mjx.forward`.
       state: the state to advance; ctrl: (nu,) actuator controls.
       n: number of MuJoCo steps (static).
-      use_mjx_step: step with `mjx.step` itself instead of `rk4_step` (same
-        result, about 3x slower to compile on the CPU).
+      use_mjx_step: step with MJX's own `mjx.step` instead of `rk4_step`
+        (same for hinge joints; 2nd-order orientation for free joints, see
+        `rk4_step`; about 2x slower to compile on the CPU).
     Use this directly to batch over mjx.Models with explicit `in_axes`.
     """
     d = data.replace(
@@ -589,7 +619,7 @@ def _make_step(model: mjx.Model, with_params: Callable, use_mjx_step: bool) -> C
 
 def pendulum_initial_state(p: PendulumParams, q=0.0, qd=0.0) -> MjxState:
     """State with angle q [rad] and velocity qd [rad/s] (scalars or (1,))."""
-    dtype = jnp.result_type(float)
+    dtype = jnp.result_type(p.mass)
     as1 = lambda x: jnp.reshape(jnp.asarray(x, dtype), (1,))  # noqa: E731
     return MjxState(as1(q), as1(qd), jnp.zeros(1, dtype))
 
@@ -616,8 +646,8 @@ def pendulum_plant(
       substeps: MuJoCo RK4 steps per dt (default p.substeps, as the
         hand-written plant).
       model: an already compiled mjx.Model (from `pendulum_model`) to reuse.
-      use_mjx_step: integrate with `mjx.step` instead of the equivalent,
-        faster-compiling `rk4_step`.
+      use_mjx_step: integrate with MJX's own `mjx.step` instead of
+        `rk4_step` (MuJoCo C's RK4; see there).
     """
     if model is None:
         _, model = pendulum_model(p, dt, substeps)
@@ -642,7 +672,7 @@ def cable_robot_initial_state(
       velocity: (3,) [m/s]; angular_velocity: (3,) WORLD axes [rad/s]
       (converted to MuJoCo's body-axes free-joint velocity).
     """
-    dtype = jnp.result_type(float)
+    dtype = jnp.result_type(p.mass)
     as3 = lambda x: jnp.broadcast_to(jnp.asarray(x, dtype), (3,))  # noqa: E731
     q = cable_robot.quat_normalize(jnp.asarray(quat, dtype))
     omega_body = _quat_to_rotation(q).T @ as3(angular_velocity)
