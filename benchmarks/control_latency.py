@@ -14,13 +14,14 @@ of a jitted call). The rows:
   * the PID and PD baselines (`jaxmpc.pid`), when that module exists.
 The paper's numbers (PID 506 us, predictive 281 us, PD 209 us) are the mean
 computation time on a QNX real-time PC of about 2009 and are shown for scale
-only: different hardware, and theirs excludes no Python dispatch.
+only: different hardware and software (RT-Lab on QNX), and no Python dispatch.
 
 OSQP comparison: cost (28) at H_p = 14, 6 joints, written as the QP
 min 1/2 u'Pu + q'u subject to -u_max <= u <= u_max (inactive at the chosen
 state), with P, q built in numpy from the same (M, h_N) (not timed: favours
-OSQP). Its solution is asserted equal to the closed form first;
-once then per step `update(q=...)` + `solve()` (warm-started, fixed P: the
+OSQP). OSQP runs with eps_abs = eps_rel = 1e-7 and no polishing (no active
+set), and its solution is asserted equal to the closed form first. Timed:
+setup once then per step `update(q=...)` + `solve()` (warm-started, fixed P: the
 best case), per step `update(Px=..., q=...)` + `solve()` (a new M every step,
 as on the robot), and a full `setup` + `solve`. Each is divided by the closed
 form's jitted call latency and by its batched per-instance time (vmap over
@@ -278,6 +279,19 @@ def osqp_section(s, closed_call_us, closed_batched_us):
         sv.setup(P=sparse.csc_matrix(np.triu(P)), q=qs[i], A=A, l=lo, u=hi, **settings)
         return sv.solve()
 
+    def numpy_closed(i):
+        return (h - 2 * M @ (P2 * qd * Ts + q - r + P3 * dr + d) / (P1 * Ts * Ts)) / Kd
+
+    Ts = s["Ts"]
+    for _ in range(200):
+        numpy_closed(0)
+    tn = np.empty(2000)
+    for i in range(tn.size):
+        t0 = time.perf_counter()
+        numpy_closed(i)
+        tn[i] = time.perf_counter() - t0
+    numpy_us = 1e6 * float(np.median(tn))
+
     for fn in (upd_q, upd_pq, fresh):  # warm-up
         for i in range(20):
             fn(i)
@@ -289,12 +303,15 @@ def osqp_section(s, closed_call_us, closed_batched_us):
         f"eps_abs=eps_rel=1e-7; P, q built outside the timing.",
         f"  check: |u_osqp - u_closed64|/|u| = {err64:.1e}, float32 closed form {err32:.1e}",
         f"  closed form: {closed_call_us:8.1f} us per jitted call, "
-        f"{closed_batched_us * 1e3:8.1f} ns per instance batched (vmap, B={ARGS.batch})",
-        f"  {'OSQP per step':34s} {'wall us':>9s} {'in-C us':>9s} {'/ call':>8s} {'/ batched':>10s}",
+        f"{closed_batched_us * 1e3:8.1f} ns per instance batched (vmap, B={ARGS.batch}); "
+        f"the same formula in plain numpy float64 from Python: {numpy_us:.1f} us",
+        "  ratios: OSQP wall time / closed-form jitted call; OSQP wall and in-C time / batched",
+        f"  {'OSQP per step':34s} {'wall us':>9s} {'in-C us':>9s} {'wall/call':>10s} "
+        f"{'wall/batch':>11s} {'in-C/batch':>11s}",
     ]
     for name, wall, inner in rows:
-        out.append(f"  {name:34s} {wall:9.1f} {inner:9.1f} {wall / closed_call_us:7.1f}x "
-                   f"{wall / closed_batched_us:9.0f}x")
+        out.append(f"  {name:34s} {wall:9.1f} {inner:9.1f} {wall / closed_call_us:9.1f}x "
+                   f"{wall / closed_batched_us:10.0f}x {inner / closed_batched_us:10.0f}x")
     return out
 
 

@@ -26,7 +26,9 @@ optionally tau_f, kb (a number or one per joint) and optionally the modes
 from a grid search on the paper's criterion, the summed squared joint error
 over the trajectory (`Metrics.sse`): one vmapped rollout over the Cartesian
 product of log-spaced kp, ki and kd values (kd also 0), shared by all joints;
-diverged variants are excluded. With `refine = true` a second grid of the same
+diverged variants, and robot variants whose minimum cable tension is negative
+(a cable would have to push: the rigid-cable plant is invalid there), are
+excluded. With `refine = true` a second grid of the same
 size spans one coarse step either side of the best point. The table records
 which source each PID's gains came from.
 
@@ -458,7 +460,7 @@ def grid_search(spec: ExperimentSpec, cfg: ro.LoopConfig, base: ro.Scenario, poi
     batched = jax.vmap(partial(ro.rollout, cfg), in_axes=(axes_in,))
     compiled = None
     best = None  # (sse, gains tuple, metrics)
-    evaluated = diverged = 0
+    evaluated = diverged = slack_count = 0
     stages = [None] + ([True] if refine and points > 1 else [])
     for stage in stages:
         center = None if stage is None else best[1][:3]
@@ -471,22 +473,26 @@ def grid_search(spec: ExperimentSpec, cfg: ro.LoopConfig, base: ro.Scenario, poi
             compiled = _compile(batched, sc, fast=fast)
         t0 = time.perf_counter()
         m = _np(compiled(sc))
-        sse = np.where(m.diverged | ~np.isfinite(m.sse), np.inf, m.sse)
+        slack = m.min_tension < 0  # needs a pushing cable: the rigid-cable plant is invalid
+        sse = np.where(m.diverged | slack | ~np.isfinite(m.sse), np.inf, m.sse)
         evaluated += len(G)
         diverged += int(m.diverged.sum())
+        slack_count += int((slack & ~m.diverged).sum())
         i = int(np.argmin(sse))
         log(f"   grid stage {'refine' if stage else 'coarse'}: {len(G)} variants in "
-            f"{time.perf_counter() - t0:.1f} s, {int(m.diverged.sum())} diverged, best sse "
+            f"{time.perf_counter() - t0:.1f} s, {int(m.diverged.sum())} diverged, "
+            f"{int((slack & ~m.diverged).sum())} slack, best sse "
             f"{sse[i]:.4g} at kp={G[i, 0]:.4g} ki={G[i, 1]:.4g} kd={G[i, 2]:.4g}")
         if np.isfinite(sse[i]) and (best is None or sse[i] < best[0]):
             best = (float(sse[i]), tuple(G[i]) + (spec.tau_f,), _take(m, i))
     if best is None:
-        raise RuntimeError(f"{spec.name}: every PID grid variant diverged; widen [grid]")
+        raise RuntimeError(f"{spec.name}: every PID grid variant diverged or went slack; "
+                           "change [grid]")
     kp, ki, kd, tau_f = best[1]
     full = lambda v: np.full(n, float(v))  # noqa: E731
     gains = dict(kp=full(kp), ki=full(ki), kd=full(kd), tau_f=full(tau_f), kb=full(0.0))
-    desc = (f"grid search, {len(stages)} stage(s) x {len(G)} variants ({diverged} of "
-            f"{evaluated} diverged), shared gains, best sse {best[0]:.4g}")
+    desc = (f"grid search, {len(stages)} stage(s) x {len(G)} variants ({diverged} diverged, "
+            f"{slack_count} slack of {evaluated}), shared gains, best sse {best[0]:.4g}")
     return gains, best[2], desc
 
 
@@ -561,7 +567,7 @@ def summarize(m: ro.Metrics) -> dict:
         "settling_time": float(m.settling_time),
         "rms_current": float(np.mean(m.rms_current)),
         "rms_du": float(np.mean(m.rms_du)),
-        "min_tension": float(m.min_tension),
+        "min_tension": _finite_or_none(m.min_tension),  # None for the pendulum (no cables)
         "diverged": bool(m.diverged),
         "sse": float(m.sse),
     }
@@ -596,6 +602,18 @@ def gravity_error_fit(traces: ro.Traces, velocity_steps, step_duration: float,
             "residual_rms": float(np.sqrt(np.mean(resid**2))), "samples": int(mask.sum())}
 
 
+def peak_beyond_final(traces: ro.Traces, Ts: float, t_end: float) -> tuple[float, float]:
+    """(largest excursion of any joint past its final reference, in the
+    direction of the move, at any time [rad]; when [s]) -- unlike
+    `Metrics.overshoot`, which counts only after the reference stops."""
+    y, ref = np.asarray(traces.y), np.asarray(traces.ref)
+    k_end = min(int(round(t_end / Ts)), len(y) - 1)
+    final = ref[k_end]
+    beyond = (y - final) * np.sign(final - ref[0])
+    k, j = np.unravel_index(np.argmax(beyond), beyond.shape)
+    return max(float(beyond[k, j]), 0.0), float(np.asarray(traces.t)[k])
+
+
 def findings(results: list[dict]) -> list[dict]:
     """The paper's three qualitative claims, judged on this run.
 
@@ -626,8 +644,11 @@ def findings(results: list[dict]) -> list[dict]:
             verdict = "n/a (run too short for a steady window)"
         elif a_p >= 2 * a_m and a_p >= 2 * quantum:
             verdict = "holds"
+        elif a_p >= 2 * a_m:
+            verdict = (f"does not hold (MPC's is {a_p / max(a_m, 1e-30):.3g}x smaller, but the "
+                       "PID's is below 2 velocity quanta: no visible sinusoid to remove)")
         else:
-            verdict = "does not hold"
+            verdict = "does not hold (the MPC's sinusoid is not 2x smaller than the PID's)"
         out.append({
             "finding": "(1) MPC removes the pendulum's gravity-driven sinusoidal error that PID "
                        "leaves",
@@ -671,12 +692,18 @@ def findings(results: list[dict]) -> list[dict]:
             verdict = "holds"
         elif o_p > thr and o_p >= 3 * o_m:
             verdict = "partly (both overshoot; PID by far more)"
+        elif o_p <= thr:
+            verdict = "does not hold (the PID does not overshoot by more than 2 counts)"
         else:
-            verdict = "does not hold"
+            verdict = ("does not hold (both overshoot, " + ("the MPC more" if o_m > o_p else
+                       "the PID less than 3x the MPC") + ")")
         vel = next((r for r in results if r["spec"].plant == "cable_robot"
                     and r["spec"].task == "velocity"), None)
         extra = ""
+        beyond = {c: peak_beyond_final(pos[c].traces, s.Ts, t_end) for c in ("mpc", "pid")}
         numbers = {"overshoot_mpc": o_m, "overshoot_pid": o_p, "threshold": thr,
+                   "peak_beyond_final_mpc": beyond["mpc"][0], "time_peak_mpc": beyond["mpc"][1],
+                   "peak_beyond_final_pid": beyond["pid"][0], "time_peak_pid": beyond["pid"][1],
                    "settling_mpc": float(pos["mpc"].settling_time),
                    "settling_pid": float(pos["pid"].settling_time)}
         if vel is not None:
@@ -688,7 +715,10 @@ def findings(results: list[dict]) -> list[dict]:
             "finding": "(3) PID overshoots at the end of the move and MPC does not",
             "verdict": verdict, "numbers": numbers,
             "text": f"position task, worst-joint overshoot: PID {o_p:.4g} rad, MPC {o_m:.4g} rad "
-                    f"(2 counts = {thr:.3g} rad); settling PID {numbers['settling_pid']:.3g} s, "
+                    f"(2 counts = {thr:.3g} rad); peak beyond the final reference at any time: PID "
+                    f"{beyond['pid'][0]:.4g} rad at {beyond['pid'][1]:.3g} s, MPC "
+                    f"{beyond['mpc'][0]:.4g} rad at {beyond['mpc'][1]:.3g} s; settling (band "
+                    f"0.02 rad) PID {numbers['settling_pid']:.3g} s, "
                     f"MPC {numbers['settling_mpc']:.3g} s" + extra,
         })
     del by_name
@@ -720,25 +750,29 @@ def control_step_functions(gains_pos: dict | None = None, Hp_vel: float = 11.0,
                            Hp_pos: float = 14.0, dtype=jnp.float32, fk_iterations: int = 3):
     """Single-robot, single-step control functions and their arguments.
 
-    Returns {name: (fn, args)} for "pid", "pd", "velocity_mpc",
-    "position_mpc". The MPC steps run forward kinematics (warm-started from the
-    last pose), the model terms (M, h_N) and the law with its disturbance
-    update; the PID and PD steps run `pid.update` (PD: Ki = 0). The state is a
-    mid-move sample of the paper's trajectory.
+    Returns {name: (fn, args)} for "pid", "pd", "velocity_mpc" and
+    "position_mpc". Each fn is jitted and takes only what changes every step:
+    the controller state, the measured joints (q, qd) (6,), the reference
+    sample(s) and, for the MPC, the last pose estimate. The robot model, the
+    gains and H_p are constants of the compiled step, as on a deployed
+    controller. The MPC steps run forward kinematics (`fk_iterations` Newton
+    iterations warm-started from the last pose), the model terms (M, h_N) and
+    the law with its disturbance update; the PID and PD steps run
+    `pid.update` (PD: Ki = 0). The state is a mid-move sample of the paper's
+    trajectory, 1 mrad off the reference.
     """
     p = _cast(cable_robot.default_params(), dtype)
     traj = _cast(cable_robot.default_trajectory(), dtype)
     Ts = 2e-3
     n = cable_robot.N_CABLES
-    hp_max = 16
-    ref = references.robot_joint_reference(p, traj, 251 + hp_max, Ts)
+    ref = references.robot_joint_reference(p, traj, 252, Ts)
     k = 250
     quat = jnp.array([1.0, 0.0, 0.0, 0.0], dtype)
     q = ref.pos[k] + jnp.asarray(1e-3, dtype)
     qd = ref.vel[k]
     pose = (jnp.asarray(traj.start + 0.5 * (traj.end - traj.start), dtype), quat)
-    target = control.Target(ref.pos[k], ref.vel[k], ref.pos[k + 1:k + 1 + hp_max],
-                            ref.vel[k + 1:k + 1 + hp_max])
+    # r(t_k) and r(t_{k+1}): all the closed-form laws and the PID read.
+    target = control.Target(ref.pos[k], ref.vel[k], ref.pos[k + 1:k + 2], ref.vel[k + 1:k + 2])
     zeros_terms = (jnp.zeros((n, n), dtype), jnp.zeros(n, dtype))
     u_hold = jnp.zeros(n, dtype)
     K_tau = p.torque_constant * jnp.ones(n, dtype)
@@ -748,49 +782,48 @@ def control_step_functions(gains_pos: dict | None = None, Hp_vel: float = 11.0,
     for name, ki_zero in (("pid", False), ("pd", True)):
         gains = pid.PIDGains(full(g["kp"]), full(0.0 if ki_zero else g["ki"]), full(g["kd"]),
                              full(g.get("tau_f", 0.0)), full(g.get("kb", 0.0)))
+        c = control.pid_controller("position", gains, p.current_limit, Ts)
 
-        def pid_step(state, q_m, qd_m, target, gains, p):
-            c = control.pid_controller("position", gains, p.current_limit, Ts)
+        def pid_step(state, q_m, qd_m, target, c=c):
             return c.update(state, control.Observation(q_m, qd_m, *zeros_terms), target)
 
-        c0 = control.pid_controller("position", gains, p.current_limit, Ts)
-        state = c0.init(control.Observation(q, qd, *zeros_terms), u_hold)
-        out[name] = (jax.jit(pid_step), (state, q, qd, target, gains, p))
+        state = c.init(control.Observation(q, qd, *zeros_terms), u_hold)
+        out[name] = (pid_step, (state, q, qd, target))
 
-    for name, task, Hp in (("velocity_mpc", "velocity", Hp_vel), ("position_mpc", "position",
-                                                                   Hp_pos)):
-        params = control.MPCParams(jnp.asarray(Hp, dtype))
+    for name, task, Hp in (("velocity_mpc", "velocity", Hp_vel),
+                           ("position_mpc", "position", Hp_pos)):
+        c = control.mpc_controller(task, control.MPCParams(jnp.asarray(Hp, dtype)), K_tau,
+                                   p.current_limit, Ts)
 
-        def mpc_step(state, pose, q_m, qd_m, target, params, p, task=task):
-            c = control.mpc_controller(task, params, K_tau, p.current_limit, Ts)
+        def mpc_step(state, pose, q_m, qd_m, target, c=c):
             position, quat_est, _ = cable_robot.forward_kinematics(
                 p, q_m, pose[0], pose[1], iterations=fk_iterations)
             M, h = cable_robot.terms(p, position, quat_est, qd_m)
             u, state = c.update(state, control.Observation(q_m, qd_m, M, h), target)
             return u, state, (position, quat_est)
 
-        c0 = control.mpc_controller(task, params, K_tau, p.current_limit, Ts)
-        state = c0.init(control.Observation(q, qd, *zeros_terms), u_hold)
-        out[name] = (jax.jit(mpc_step), (state, pose, q, qd, target, params, p))
+        state = c.init(control.Observation(q, qd, *zeros_terms), u_hold)
+        out[name] = (mpc_step, (state, pose, q, qd, target))
     return out
 
 
 def time_control_steps(calls: int = 3000, warmup: int = 200, gains_pos: dict | None = None,
                        Hp_vel: float = 11.0, Hp_pos: float = 14.0, fast: bool = False) -> list[dict]:
-    """Table I on this machine: per-step latency of each controller [us]."""
+    """Table I on this machine: per-step latency of each controller [us]
+    (median and mean over `calls` jitted calls after `warmup` calls)."""
     fns = control_step_functions(gains_pos, Hp_vel, Hp_pos)
-    rows = []
-    trivial = jax.jit(lambda x: x + 1)
-    x = jnp.zeros(6, jnp.float32)
     labels = {"pid": "PID", "pd": "PD (PID with Ki = 0)",
               "velocity_mpc": "velocity MPC (FK + model + law 19)",
               "position_mpc": "position MPC (FK + model + law 30)"}
+    rows = []
     for name, (fn, args) in fns.items():
-        if fast:
-            fn = _compile(fn.__wrapped__ if hasattr(fn, "__wrapped__") else fn, *args, fast=True)
-        med, mean = _time_us(fn, args, calls, warmup)
+        # The full run times jax.jit's C++ dispatch path (the fastest from Python).
+        compiled = _compile(fn, *args, fast=True) if fast else jax.jit(fn)
+        med, mean = _time_us(compiled, args, calls, warmup)
         rows.append({"controller": labels[name], "key": name, "median_us": med, "mean_us": mean,
                      "paper_us": PAPER_TIMING_US[name]})
+    x = jnp.zeros(6, jnp.float32)
+    trivial = _compile(lambda x: x + 1, x, fast=True) if fast else jax.jit(lambda x: x + 1)
     med, mean = _time_us(trivial, (x,), calls, warmup)
     rows.append({"controller": "trivial jitted call (dispatch floor)", "key": "floor",
                  "median_us": med, "mean_us": mean, "paper_us": None})
@@ -872,34 +905,46 @@ def plot_robot(r: dict, path: Path, title: str, unit: str) -> None:
 
 def plot_overshoot(r: dict, path: Path) -> None:
     """Fig. 6: one motor's position (the PID's worst overshoot) over the whole
-    move, and zoomed on its end, PID vs MPC vs reference."""
+    move (left), and its deviation from the final reference around the end of
+    the move (right, zoomed to the overshoot's scale), PID vs MPC."""
     tr_p, tr_m = r["pid"].traces, r["mpc"].traces
     j = int(np.argmax(r["pid"].overshoot))
     t = np.asarray(tr_p.t)
     t_end = _t_end(r)
-    zoom = r["spec"].zoom or (t_end - 0.15, t_end + 0.35)
+    zoom = r["spec"].zoom or (t_end - 0.15, t_end + 0.5)
     sel = (t >= zoom[0]) & (t <= zoom[1])
     if sel.sum() < 2:  # run shorter than the zoom window (quick mode)
         sel = np.ones_like(t, bool)
+    k_end = min(int(round(t_end / r["spec"].Ts)), len(t) - 1)
+    final = float(tr_p.ref[k_end, j])
+    count = 2 * np.pi / r["spec"].counts_per_rev
     fig = _figure(figsize=(11, 4.5))
     ax1, ax2 = fig.subplots(1, 2)
-    for ax, s in ((ax1, np.ones_like(t, bool)), (ax2, sel)):
-        ax.plot(t[s], tr_p.ref[s, j], "k--", lw=1.2, label="reference")
-        ax.plot(t[s], tr_p.y[s, j], color="tab:red", lw=1.0, label="PID")
-        ax.plot(t[s], tr_m.y[s, j], color="tab:blue", lw=1.0, label="MPC")
+    ax1.plot(t, tr_p.ref[:, j], "k--", lw=1.2, label="reference")
+    ax1.plot(t, tr_p.y[:, j], color="tab:red", lw=1.0, label="PID")
+    ax1.plot(t, tr_m.y[:, j], color="tab:blue", lw=1.0, label="MPC")
+    ax1.set_ylabel(f"motor {j + 1} angle [rad]")
+    ax1.set_title(f"motor {j + 1}: whole move", fontsize=10)
+    ax1.legend(loc="best", fontsize=8)
+    mrad = lambda x: 1e3 * (np.asarray(x) - final)  # noqa: E731
+    ax2.plot(t[sel], mrad(tr_p.ref[sel, j]), "k--", lw=1.2, label="reference")
+    ax2.plot(t[sel], mrad(tr_p.y[sel, j]), color="tab:red", lw=1.0, label="PID")
+    ax2.plot(t[sel], mrad(tr_m.y[sel, j]), color="tab:blue", lw=1.0, label="MPC")
+    for sgn in (-1, 1):
+        ax2.axhline(sgn * 1e3 * count, color="0.5", lw=0.6, ls=":")
+    scale = 1e3 * max(float(np.max(r["pid"].overshoot)), float(np.max(r["mpc"].overshoot)),
+                      2 * count)
+    ax2.set_ylim(-4 * scale, 4 * scale)
+    ax2.set_ylabel(f"motor {j + 1} angle - final reference [mrad]")
+    ax2.set_title(f"end of the move (dotted: +-1 encoder count)\novershoot after t = {t_end:g} s: "
+                  f"PID {float(r['pid'].overshoot[j]):.3g} rad, MPC "
+                  f"{float(r['mpc'].overshoot[j]):.3g} rad", fontsize=9)
+    ax2.legend(loc="best", fontsize=8)
+    for ax in (ax1, ax2):
         ax.axvline(t_end, color="k", lw=0.6, ls=":")
         ax.set_xlabel("time [s]")
         ax.grid(alpha=0.3)
-    ax1.set_ylabel(f"motor {j + 1} angle [rad]")
-    ax1.set_title(f"motor {j + 1}: whole move", fontsize=10)
-    ax2.set_title(f"end of the move: overshoot PID {float(r['pid'].overshoot[j]):.3g} rad, "
-                  f"MPC {float(r['mpc'].overshoot[j]):.3g} rad", fontsize=10)
-    if sel.sum() >= 2:
-        ys = np.concatenate([tr_p.ref[sel, j], tr_p.y[sel, j], tr_m.y[sel, j]])
-        pad = 0.1 * (ys.max() - ys.min() + 1e-6)
-        ax2.set_ylim(ys.min() - pad, ys.max() + pad)
-    ax1.legend(loc="best", fontsize=8)
-    fig.suptitle("Fig. 6 (simulated): position control, the PID's overshoot at the end of the move")
+    fig.suptitle("Fig. 6 (simulated): position control, one motor at the end of the move")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
@@ -954,7 +999,9 @@ def format_table(rows: list[dict], timing: list[dict], found: list[dict], meta: 
     lines = ["# Seed paper experiments, simulated (jaxmpc reproduce)", ""]
     lines.append(f"- command: `{meta['command']}`")
     lines.append(f"- machine: {meta['machine']}; jax {meta['jax']} ({meta['backend']}), "
-                 f"dtype {meta['dtype']}; date {meta['date']}; wall time {meta['wall_s']:.0f} s")
+                 f"dtype {meta['dtype']}; date {meta['date']}; wall time {meta['wall_s']:.0f} s"
+                 + (f"; load average at the end {meta['load_average'][0]:.1f}"
+                    if meta.get("load_average") else ""))
     lines.append("- errors and overshoot: worst joint; rms current, rms du: mean over joints; "
                  "units rad (position) or rad/s (velocity)")
     lines.append("")
@@ -1078,7 +1125,8 @@ def reproduce(out: str | Path = "results/paper", *, quick: bool = False,
             "backend": jax.default_backend(),
             "dtype": str(jnp.result_type(float)),
             "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
-            "wall_s": time.perf_counter() - t_start, "quick": quick}
+            "wall_s": time.perf_counter() - t_start, "quick": quick,
+            "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None}
     text = format_table(rows, timing, found, meta)
     (out / "table.md").write_text(text)
     _write_csv(out / "experiments.csv", rows)

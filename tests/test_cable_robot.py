@@ -142,7 +142,7 @@ def test_jacobian_matches_finite_differences_of_ikp(p):
 
     fd, k_xi, JK, K, A, B = jax.jit(jax.vmap(one))(c, q, xi)
     scale = np.max(np.abs(k_xi), axis=1, keepdims=True)
-    np.testing.assert_array_less(np.abs(fd - k_xi), JAC_FD_RTOL * scale)
+    np.testing.assert_array_less(np.abs(fd - k_xi), np.broadcast_to(JAC_FD_RTOL * scale, fd.shape))
     np.testing.assert_allclose(JK, np.broadcast_to(np.eye(6), JK.shape), atol=JK_ATOL)
     # K = B^-1 A (eq. 38) and B = diag(r rho) = diag(r^2 theta) (eq. 41).
     np.testing.assert_allclose(K, np.linalg.solve(B, A), rtol=1e-13, atol=1e-13)
@@ -231,12 +231,13 @@ def test_model_terms_predict_plant_without_gyroscopic_term(p):
     assert np.all(np.linalg.eigvalsh(M) > 0)
     model = np.linalg.solve(M, (tau - h)[..., None])[..., 0]
     scale = np.max(np.abs(model), axis=1, keepdims=True)
-    np.testing.assert_array_less(np.abs(acc0 - model), MODEL_RTOL * scale)
+    tol = np.broadcast_to(MODEL_RTOL * scale, model.shape)
+    np.testing.assert_array_less(np.abs(acc0 - model), tol)
     # gyroscopic = 1: the unmodelled term exists and is exactly the missing wrench.
     diff = np.max(np.abs(acc1 - model) / scale, axis=1)
     assert np.all(diff > 1e3 * MODEL_RTOL), diff
     with_gyro = np.linalg.solve(M, (tau - h - gyro)[..., None])[..., 0]
-    np.testing.assert_array_less(np.abs(acc1 - with_gyro), MODEL_RTOL * scale)
+    np.testing.assert_array_less(np.abs(acc1 - with_gyro), tol)
 
 
 def test_bias_at_rest_is_gravity_and_needs_winding_torque(p):
