@@ -109,6 +109,8 @@ class ExperimentSpec:
       duration: simulated time [s]; Ts: control period [s].
       counts_per_rev: encoder resolution [counts/rev]; quantize: quantise the encoders.
       seed: PRNG seed (sensor noise; zero noise by default).
+      settle_band: |error| band of the settling time [rad or rad/s], or None
+        for the rollout's default (0.02 rad, 0.5 rad/s).
       Hp: MPC prediction horizon [samples]; disturbance, predictor, reference:
         see `control.mpc_controller`.
       gains_file: tuned PID gains (resolved path) or None; derivative,
@@ -132,6 +134,7 @@ class ExperimentSpec:
     counts_per_rev: int
     quantize: bool
     seed: int
+    settle_band: float | None
     Hp: float
     disturbance: str
     predictor: str
@@ -166,6 +169,7 @@ _SCHEMA: dict[str, Any] = {
     "counts_per_rev": (int, True, None),
     "quantize": (bool, False, True),
     "seed": (int, False, 0),
+    "settle_band": (_NUM, False, None),
     "mpc": {
         "Hp": (_NUM, True, None),
         "disturbance": (str, False, "prediction"),
@@ -273,6 +277,8 @@ def parse_spec(tree: dict, source: str = "<spec>", base_dir: Path | None = None)
     duration = _range(source, "duration", v["duration"], 0.0, 1e4, lo_open=True)
     Ts = _range(source, "Ts", v["Ts"], 0.0, 1.0, lo_open=True)
     counts = int(_range(source, "counts_per_rev", v["counts_per_rev"], 1, 2.0**32))
+    settle_band = (None if v["settle_band"] is None else
+                   _range(source, "settle_band", v["settle_band"], 0.0, 1e4, lo_open=True))
     m = v["mpc"]
     Hp = _range(source, "mpc.Hp", m["Hp"], 1.0, float(ro.LoopConfig().hp_max))
     _one_of(source, "mpc.disturbance", m["disturbance"], control.DISTURBANCE_MODES)
@@ -301,8 +307,8 @@ def parse_spec(tree: dict, source: str = "<spec>", base_dir: Path | None = None)
     steady_after = _range(source, "plot.steady_after", pl["steady_after"], 0.0, 1e4)
     return ExperimentSpec(
         v["name"], v["figure"], v["description"], plant, task, tuple(ctrls), duration, Ts,
-        counts, v["quantize"], v["seed"], Hp, m["disturbance"], m["predictor"], m["reference"],
-        gains_file, p["derivative"], p["anti_windup"], tau_f, grid, quick_duration,
+        counts, v["quantize"], v["seed"], settle_band, Hp, m["disturbance"], m["predictor"],
+        m["reference"], gains_file, p["derivative"], p["anti_windup"], tau_f, grid, quick_duration,
         quick_points, zoom, steady_after, source)
 
 
@@ -428,7 +434,7 @@ def loop_config(spec: ExperimentSpec, controller: str, duration: float, **modes)
         disturbance=spec.disturbance, reference=spec.reference, predictor=spec.predictor,
         derivative=modes.get("derivative", spec.derivative),
         anti_windup=modes.get("anti_windup", spec.anti_windup),
-        quantize=spec.quantize, traces=True)
+        quantize=spec.quantize, settle_band=spec.settle_band, traces=True)
 
 
 def scenario(spec: ExperimentSpec, cfg: ro.LoopConfig) -> ro.Scenario:
@@ -544,6 +550,7 @@ def run_experiment(spec: ExperimentSpec, *, quick: bool = False, gains: str = "a
         out["pid"] = m
         out["gains_source"] = desc
     out["gains"] = g
+    out["settle_band"] = cfg.band
     out["pid_modes"] = {"derivative": cfg.derivative, "anti_windup": cfg.anti_windup}
     log(f"   pid ({out['gains_source']}) done in {time.perf_counter() - t0:.1f} s")
     return out
@@ -628,7 +635,6 @@ def findings(results: list[dict]) -> list[dict]:
           both exceed it but the PID's is at least 3x the MPC's ("partly");
           otherwise "does not hold". N/A when the run ends before the move.
     """
-    by_name = {r["spec"].name: r for r in results}
     out = []
 
     pend = next((r for r in results if r["spec"].plant == "pendulum"), None)
@@ -718,10 +724,9 @@ def findings(results: list[dict]) -> list[dict]:
                     f"(2 counts = {thr:.3g} rad); peak beyond the final reference at any time: PID "
                     f"{beyond['pid'][0]:.4g} rad at {beyond['pid'][1]:.3g} s, MPC "
                     f"{beyond['mpc'][0]:.4g} rad at {beyond['mpc'][1]:.3g} s; settling (band "
-                    f"0.02 rad) PID {numbers['settling_pid']:.3g} s, "
+                    f"{pos['settle_band']:g} rad) PID {numbers['settling_pid']:.3g} s, "
                     f"MPC {numbers['settling_mpc']:.3g} s" + extra,
         })
-    del by_name
     return out
 
 
@@ -981,6 +986,8 @@ def experiment_rows(results: list[dict]) -> list[dict]:
         for c in ("mpc", "pid"):
             row = {"experiment": s.name, "figure": s.figure, "plant": s.plant, "task": s.task,
                    "unit": unit, "controller": c, "duration_s": r["duration"],
+                   "settle_band": r["settle_band"], "counts_per_rev": s.counts_per_rev,
+                   "quantized": s.quantize,
                    **summarize(r[c])}
             if c == "mpc":
                 row["settings"] = (f"H_p={s.Hp:g}, d={s.disturbance}, predictor={s.predictor}, "
@@ -1015,7 +1022,12 @@ def format_table(rows: list[dict], timing: list[dict], found: list[dict], meta: 
     lines.append("")
     lines.append("Settings:")
     for r in rows:
-        lines.append(f"- {r['experiment']} {r['controller'].upper()}: {r['settings']}")
+        if r["controller"] == "mpc":
+            lines.append(f"- {r['experiment']}: {r['duration_s']:g} s, encoder "
+                         f"{r['counts_per_rev']} counts/rev "
+                         f"({'quantised' if r['quantized'] else 'not quantised'}), settling band "
+                         f"{r['settle_band']:g} {r['unit']}")
+        lines.append(f"  - {r['controller'].upper()}: {r['settings']}")
     lines.append("")
     lines.append("## Table I: mean computation time of one control step (one robot, jitted, "
                  f"{meta['dtype']})")
