@@ -271,12 +271,24 @@ def _model_terms(cfg, model, q, qd, pose):
     return M, h, (position, quat), residual
 
 
-class _Carry(NamedTuple):
+class LoopState(NamedTuple):
+    """Everything the closed loop carries from one control period to the next.
+
+    Attributes:
+      plant: the plant's state; encoder: sensors.EncoderState; ctrl: the
+      controller's state; pose: the robot's FK estimate (position, quat), or ()
+      for the pendulum; u_prev: (n,) the last current [A].
+    """
+
     plant: Any
     encoder: sensors.EncoderState
     ctrl: Any
     pose: Any
     u_prev: jax.Array
+
+
+class _Carry(NamedTuple):
+    loop: LoopState
     key: jax.Array
     alive: jax.Array
 
@@ -286,73 +298,90 @@ def _all_finite(tree) -> jax.Array:
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
 
 
+def initial_loop_state(cfg: LoopConfig, sc: Scenario, plant: _Plant,
+                       controller: control.Controller) -> LoopState:
+    """The loop at rest at the start, the plant held by its true holding current;
+    every controller starts in its steady holding state from the same reading."""
+    dtype = sc.model.mass.dtype
+    if cfg.plant == "pendulum":
+        state0, pose0 = plant.initial_state(sc.plant), ()
+    else:
+        state0 = plant.initial_state(sc.plant, sc.reference)
+        pose0 = (sc.reference.start.astype(dtype), jnp.array([1.0, 0.0, 0.0, 0.0], dtype))
+    u_hold = holding_current(cfg, sc.plant, sc.reference) * jnp.ones(cfg.n_joints, dtype)
+    theta0, _ = plant.joints(sc.plant, state0)
+    reading0 = sensors.read(theta0, sc.sensor.counts_per_rev, quantized=cfg.quantize)
+    n = cfg.n_joints
+    # `init` reads only the measured joints (at rest), not the model terms.
+    obs0 = control.Observation(reading0, jnp.zeros(n, dtype), jnp.zeros((n, n), dtype),
+                               jnp.zeros(n, dtype))
+    return LoopState(state0, sensors.init(reading0), controller.init(obs0, u_hold), pose0, u_hold)
+
+
+def loop_step(cfg: LoopConfig, sc: Scenario, plant: _Plant, controller: control.Controller,
+              state: LoopState, target: control.Target, key: jax.Array | None):
+    """One control period: sensors, FK and model terms, controller, current
+    limit, plant. Pure; used by `rollout` and by the stability analysis.
+
+    Args:
+      target: the reference around t_k; key: sensor-noise key (None: no noise).
+    Returns:
+      (the next LoopState, a dict of this step's signals).
+    """
+    dtype = sc.model.mass.dtype
+    n = cfg.n_joints
+    theta, theta_dot = plant.joints(sc.plant, state.plant)
+    reading = sensors.read(theta, sc.sensor.counts_per_rev, sc.sensor.noise_std, key,
+                           quantized=cfg.quantize)
+    q_m, qd_m, encoder = sensors.measure(state.encoder, reading, cfg.Ts)
+    if controller.needs_model:
+        M, h, pose, residual = _model_terms(cfg, sc.model, q_m, qd_m, state.pose)
+    else:
+        M, h = jnp.zeros((n, n), dtype), jnp.zeros(n, dtype)
+        pose, residual = state.pose, jnp.zeros((), dtype)
+    u, ctrl = controller.update(state.ctrl, control.Observation(q_m, qd_m, M, h), target)
+    u = jnp.clip(u, -sc.model.current_limit, sc.model.current_limit)
+    torque = sc.plant.torque_constant * u
+    new_plant = plant.step(sc.plant, state.plant, torque, cfg.Ts)
+    signals = dict(theta=theta, theta_dot=theta_dot, q_meas=q_m, u=u, du=u - state.u_prev,
+                   tension=plant.tensions(sc.plant, state.plant, torque), residual=residual)
+    return LoopState(new_plant, encoder, ctrl, pose, u), signals
+
+
+def target_at(cfg: LoopConfig, ref: references.JointReference, k) -> control.Target:
+    """The reference around step k: at t_k, and t_{k+1} .. t_{k+hp_max}."""
+    return control.Target(ref.pos[k], ref.vel[k],
+                          jax.lax.dynamic_slice_in_dim(ref.pos, k + 1, cfg.hp_max),
+                          jax.lax.dynamic_slice_in_dim(ref.vel, k + 1, cfg.hp_max))
+
+
 # ------------------------------------------------------------------ rollout
 
 
 def rollout(cfg: LoopConfig, scenario: Scenario) -> Metrics:
     """Runs one closed loop and returns its Metrics (traces when cfg.traces)."""
-    plant = plant_functions(cfg)
     sc = scenario
-    Ts, n_steps = cfg.Ts, cfg.n_steps
-    dtype = sc.model.mass.dtype
+    plant = plant_functions(cfg)
     ref = joint_reference(cfg, sc.model, sc.reference)
     controller = build_controller(cfg, sc)
     velocity = cfg.task == "velocity"
 
-    if cfg.plant == "pendulum":
-        state0 = plant.initial_state(sc.plant)
-        pose0 = ()
-    else:
-        state0 = plant.initial_state(sc.plant, sc.reference)
-        pose0 = (sc.reference.start.astype(dtype), jnp.array([1.0, 0.0, 0.0, 0.0], dtype))
-    # The plant starts held still by its true holding current; every controller starts there.
-    u_plant_hold = holding_current(cfg, sc.plant, sc.reference) * jnp.ones(cfg.n_joints, dtype)
-
-    theta0, _ = plant.joints(sc.plant, state0)
-    reading0 = sensors.read(theta0, sc.sensor.counts_per_rev, quantized=cfg.quantize)
-    n = cfg.n_joints
-    zeros_terms = (jnp.zeros((n, n), dtype), jnp.zeros(n, dtype))
-    # `init` reads only the measured joints (at rest), not the model terms.
-    obs0 = control.Observation(reading0, jnp.zeros(n, dtype), *zeros_terms)
-    ctrl0 = controller.init(obs0, u_plant_hold)
-
-    carry0 = _Carry(state0, sensors.init(reading0), ctrl0, pose0, u_plant_hold, sc.key,
-                    jnp.array(True))
-
     def body(c: _Carry, k):
-        theta, theta_dot = plant.joints(sc.plant, c.plant)
         key, sub = jax.random.split(c.key)
-        reading = sensors.read(theta, sc.sensor.counts_per_rev, sc.sensor.noise_std, sub,
-                               quantized=cfg.quantize)
-        q_m, qd_m, encoder = sensors.measure(c.encoder, reading, Ts)
-        if controller.needs_model:
-            M, h, pose, residual = _model_terms(cfg, sc.model, q_m, qd_m, c.pose)
-        else:
-            (M, h), pose, residual = zeros_terms, c.pose, jnp.zeros((), dtype)
-        target = control.Target(
-            ref.pos[k], ref.vel[k],
-            jax.lax.dynamic_slice_in_dim(ref.pos, k + 1, cfg.hp_max),
-            jax.lax.dynamic_slice_in_dim(ref.vel, k + 1, cfg.hp_max))
-        u, ctrl = controller.update(c.ctrl, control.Observation(q_m, qd_m, M, h), target)
-        u = jnp.clip(u, -sc.model.current_limit, sc.model.current_limit)
-        torque = sc.plant.torque_constant * u
-        new_plant = plant.step(sc.plant, c.plant, torque, Ts)
-        tension = plant.tensions(sc.plant, c.plant, torque)
-
-        y = theta_dot if velocity else theta
+        nxt, sig = loop_step(cfg, sc, plant, controller, c.loop, target_at(cfg, ref, k), sub)
+        y = sig["theta_dot"] if velocity else sig["theta"]
         r = ref.vel[k] if velocity else ref.pos[k]
         err = y - r
-        ok = (_all_finite((new_plant, u, ctrl, pose)) & jnp.all(jnp.abs(err) < cfg.bound))
+        ok = _all_finite(nxt) & jnp.all(jnp.abs(err) < cfg.bound)
         alive = c.alive & ok
-        keep = lambda new, old: jax.tree_util.tree_map(  # noqa: E731
-            lambda a, b: jnp.where(alive, a, b), new, old)
-        nxt = _Carry(keep(new_plant, c.plant), keep(encoder, c.encoder), keep(ctrl, c.ctrl),
-                     keep(pose, c.pose), keep(u, c.u_prev), key, alive)
-        out = dict(alive=c.alive & ok, err=err, y=y, r=r, q_meas=q_m, u=u, du=u - c.u_prev,
-                   tension=tension, residual=residual)
-        return nxt, out
+        # A diverged run freezes at its last finite state, so no NaN propagates.
+        nxt = jax.tree_util.tree_map(lambda a, b: jnp.where(alive, a, b), nxt, c.loop)
+        out = dict(alive=alive, err=err, y=y, r=r, q_meas=sig["q_meas"], u=sig["u"],
+                   du=sig["du"], tension=sig["tension"], residual=sig["residual"])
+        return _Carry(nxt, key, alive), out
 
-    _, out = jax.lax.scan(body, carry0, jnp.arange(n_steps))
+    carry0 = _Carry(initial_loop_state(cfg, sc, plant, controller), sc.key, jnp.array(True))
+    _, out = jax.lax.scan(body, carry0, jnp.arange(cfg.n_steps))
     return _metrics(cfg, sc, out, ref)
 
 
