@@ -13,6 +13,9 @@ pendulum already exercises the same with_params-under-vmap path.)
 
 from __future__ import annotations
 
+import functools
+import os
+
 import mujoco
 import numpy as np
 import pytest
@@ -29,8 +32,8 @@ N_STEPS = 500  # 1 s open loop
 # ---- tolerances (max abs error over the 500 control steps) ----
 # MJX (rk4_step on mjx.forward) vs MuJoCo C (mj_step, RK4), no constraint rows:
 # the same RK4-Munthe-Kaas arithmetic on forward dynamics that agree to
-# ~1e-15 relative; 2000 steps accumulate rounding to ~1e-15 (measured 1.1e-15
-# in qpos, 2.8e-15 in qvel). 1e-11 leaves a wide margin for other BLAS/CPUs.
+# ~1e-15 relative; 1000 steps accumulate rounding to ~1e-15 (measured 1.1e-15
+# in qpos, 4.6e-15 in qvel). 1e-11 leaves a wide margin for other BLAS/CPUs.
 MJX_VS_C_TOL = 1e-11
 # Pendulum with Coulomb friction: the frictionloss row is solved iteratively
 # (Newton, opt.tolerance = 1e-8) by two different solver implementations, so
@@ -38,11 +41,14 @@ MJX_VS_C_TOL = 1e-11
 # 1.4e-8 rad/s).
 MJX_VS_C_FRICTION_Q_TOL = 1e-7  # [rad]
 MJX_VS_C_FRICTION_QD_TOL = 1e-6  # [rad/s]
-# Hand-written robot vs MJX: the same rigid-cable dynamics and the same
-# integrator (RK4 with q = exp(phi) q0 and the 3rd-order dexp^-1), differing
-# only in the order of floating-point operations (Cartesian Newton-Euler
-# with reflected pulley inertia vs MuJoCo's tendon armature). Measured: pose
-# 2e-15 m and 5e-14 (quaternion), theta 7e-13 rad, theta_dot 4e-12 rad/s.
+# Hand-written robot vs MJX: the same rigid-cable dynamics (Cartesian
+# Newton-Euler with reflected pulley inertia vs MuJoCo's tendon armature, equal
+# to rounding) and two variants of the same integrator: RK4-Munthe-Kaas with a
+# 3rd-order dexp^-1, in world axes (hand-written, q = exp(phi) q0) and in body
+# axes (MuJoCo, q = q0 exp(phi)). Both are 4th order; they differ by their
+# truncation errors. Measured at the default h = 1 ms (2 substeps): position
+# 3e-14 m, quaternion 9e-13, omega 1e-11 rad/s, theta 1.1e-11 rad, theta_dot
+# 9e-11 rad/s (16x less at h = 0.5 ms, as 4th order predicts).
 ROBOT_POSE_TOL = 1e-10  # [m] and quaternion components
 ROBOT_THETA_TOL = 1e-9  # [rad]; theta = rho / r is 50x the pose scale (r = 2 cm)
 ROBOT_THETA_DOT_TOL = 1e-8  # [rad/s]
@@ -84,8 +90,9 @@ def _stack(trees):
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trees)
 
 
-def _c_rollout(mjm, qpos, qvel, torques, substeps):
-    """MuJoCo C: qpos, qvel after each control step (N, nq), (N, nv)."""
+def _c_rollout(mjm, qpos, qvel, torques):
+    """MuJoCo C: qpos, qvel after each control step of DT (N, nq), (N, nv)."""
+    substeps = mp.substep_count(DT, mjm.opt.timestep)
     d = mujoco.MjData(mjm)
     d.qpos[:] = qpos
     d.qvel[:] = qvel
@@ -118,16 +125,18 @@ def pend():
         "heavy": params.replace(p, mass=jnp.asarray(0.15), com_distance=jnp.asarray(0.25),
                                 inertia_pivot=jnp.asarray(p.inertia_pivot + 0.05 * 0.3**2)),
     }
-    mjm, model = mp.pendulum_model(p, DT)
-    plant = mp.pendulum_plant(p, DT, model=model)
+    mjm, _ = mp.pendulum_model(p, DT)  # the C model: same MJCF and timestep as the MJX plant's
+    plant = mp.pendulum_plant(p)  # the contract path (mp.pendulum_step), as jaxmpc.rollout uses it
     t = _time()
     torque = jnp.asarray((0.05 + 0.15 * np.sin(2 * np.pi * 1.3 * t))[:, None])  # [N m]
     batch = _stack(list(cases.values()))
     mjx_roll = jax.jit(jax.vmap(_rollout(plant.step, plant.joints, DT), in_axes=(0, None, None)))
     states, (q, qd) = mjx_roll(batch, plant.initial_state(p, PEND_Q0), torque)
-    jax_roll = jax.jit(jax.vmap(_rollout(pendulum.step, pendulum.joints, DT), in_axes=(0, None, None)))
+    jax_roll = jax.jit(jax.vmap(_rollout(pendulum.step, pendulum.joints, DT),
+                                in_axes=(0, None, None)))
     _, (qh, qdh) = jax_roll(batch, pendulum.initial_state(p, PEND_Q0), torque)
     names = list(cases)
+    q, qd, qh, qdh = (np.asarray(x) for x in (q, qd, qh, qdh))
     return dict(
         p=cases, mjm=mjm, torque=torque, states=states,
         mjx={n: (q[i], qd[i]) for i, n in enumerate(names)},
@@ -137,7 +146,7 @@ def pend():
 
 def test_pendulum_mjx_matches_mujoco_c_with_friction(pend):
     q, qd = pend["mjx"]["friction"]
-    cq, cv = _c_rollout(pend["mjm"], [PEND_Q0], [0.0], pend["torque"], 2)
+    cq, cv = _c_rollout(pend["mjm"], [PEND_Q0], [0.0], pend["torque"])
     assert _max(q, cq) < MJX_VS_C_FRICTION_Q_TOL
     assert _max(qd, cv) < MJX_VS_C_FRICTION_QD_TOL
 
@@ -146,7 +155,7 @@ def test_pendulum_mjx_matches_mujoco_c_frictionless(pend):
     p = pend["p"]["frictionless"]
     mjm = mujoco.MjModel.from_xml_string(mp.pendulum_mjcf(p, DT))  # C: no friction row at all
     q, qd = pend["mjx"]["frictionless"]
-    cq, cv = _c_rollout(mjm, [PEND_Q0], [0.0], pend["torque"], 2)
+    cq, cv = _c_rollout(mjm, [PEND_Q0], [0.0], pend["torque"])
     assert _max(q, cq) < PEND_Q_TOL
     assert _max(qd, cv) < PEND_QD_TOL
 
@@ -154,7 +163,7 @@ def test_pendulum_mjx_matches_mujoco_c_frictionless(pend):
 def test_pendulum_hand_written_matches_mjx_frictionless(pend):
     q, qd = pend["mjx"]["frictionless"]
     qh, qdh = pend["jax"]["frictionless"]
-    assert float(jnp.max(q) - jnp.min(q)) > 1.0  # it really swings
+    assert float(np.ptp(q)) > 1.0  # it really swings
     assert _max(q, qh) < PEND_Q_TOL
     assert _max(qd, qdh) < PEND_QD_TOL
 
@@ -177,7 +186,7 @@ def test_vmap_over_pendulum_models(pend):
     p = pend["p"]["heavy"]
     mjm = mujoco.MjModel.from_xml_string(mp.pendulum_mjcf(p, DT))
     q, qd = pend["mjx"]["heavy"]
-    cq, cv = _c_rollout(mjm, [PEND_Q0], [0.0], pend["torque"], 2)
+    cq, cv = _c_rollout(mjm, [PEND_Q0], [0.0], pend["torque"])
     assert _max(q, cq) < MJX_VS_C_FRICTION_Q_TOL
     assert _max(qd, cv) < MJX_VS_C_FRICTION_QD_TOL
     assert _max(q, pend["mjx"]["friction"][0]) > 0.1
@@ -209,18 +218,21 @@ def robot():
         "payload": (payload, payload_hold + wiggle),
         "light": (light, np.tile(hold, (N_STEPS, 1))),  # 0.5 kg on 0.6 kg holding torques: rises
     }
-    mjm, model = mp.cable_robot_model(p, DT, position=START)
-    plant = mp.cable_robot_plant(p, DT, model=model)
+    mjm, _ = mp.cable_robot_model(p, DT, position=START)  # the C model
+    plant = mp.cable_robot_plant(p)  # the contract path (mp.cable_robot_step)
     s0 = plant.initial_state(p, START, IDENT)
     h0 = cable_robot.initial_state(p, START, IDENT)
-    mjx_roll = jax.jit(_rollout(plant.step, plant.joints, DT))
+    # joints plus the pose in the hand-written plant's conventions, inside the jitted program
+    mjx_roll = jax.jit(_rollout(
+        plant.step, lambda pc, s: (plant.joints(pc, s), mp.cable_robot_pose(s)), DT))
     jax_roll = jax.jit(_rollout(cable_robot.step, cable_robot.joints, DT))
     out = {}
     for name, (pc, torques) in cases.items():
-        states, joints = mjx_roll(pc, s0, jnp.asarray(torques))
+        states, (joints, pose) = mjx_roll(pc, s0, jnp.asarray(torques))
         hstates, hjoints = jax_roll(pc, h0, jnp.asarray(torques))
-        out[name] = dict(p=pc, torques=torques, mjx=states, joints=joints, jax=hstates,
-                         jax_joints=hjoints)
+        traces = jax.tree_util.tree_map(np.asarray, dict(
+            mjx=states, joints=joints, pose=pose, jax=hstates, jax_joints=hjoints))
+        out[name] = dict(p=pc, torques=torques, **traces)
     return dict(mjm=mjm, s0=s0, cases=out)
 
 
@@ -235,7 +247,7 @@ def _c_model_for(mjm, p):
 def test_robot_mjx_matches_mujoco_c(robot, case):
     c = robot["cases"][case]
     mjm = robot["mjm"] if case == "wiggle" else _c_model_for(robot["mjm"], c["p"])
-    cq, cv = _c_rollout(mjm, robot["s0"].qpos, robot["s0"].qvel, c["torques"], 4)
+    cq, cv = _c_rollout(mjm, robot["s0"].qpos, robot["s0"].qvel, c["torques"])
     assert _max(c["mjx"].qpos, cq) < MJX_VS_C_TOL
     assert _max(c["mjx"].qvel, cv) < MJX_VS_C_TOL
 
@@ -243,8 +255,7 @@ def test_robot_mjx_matches_mujoco_c(robot, case):
 @pytest.mark.parametrize("case", ["wiggle", "payload", "light"])
 def test_robot_hand_written_matches_mjx(robot, case):
     c = robot["cases"][case]
-    pose = jax.vmap(mp.cable_robot_pose)(c["mjx"])
-    h = c["jax"]
+    pose, h = c["pose"], c["jax"]
     assert _max(pose.position, h.position) < ROBOT_POSE_TOL
     assert _max(pose.quat, h.quat) < ROBOT_POSE_TOL
     assert _max(pose.velocity, h.velocity) < ROBOT_POSE_TOL
@@ -256,17 +267,17 @@ def test_robot_hand_written_matches_mjx(robot, case):
 def test_robot_wiggle_really_moves(robot):
     """The open-loop comparison is not vacuous: the platform translates by
     millimetres and tilts by degrees (quaternion vector part ~0.07)."""
-    pose = jax.vmap(mp.cable_robot_pose)(robot["cases"]["wiggle"]["mjx"])
-    assert float(jnp.max(jnp.ptp(pose.position, axis=0))) > 5e-3
-    assert float(jnp.max(jnp.abs(pose.quat[:, 1:]))) > 0.03
+    pose = robot["cases"]["wiggle"]["pose"]
+    assert float(np.max(np.ptp(pose.position, axis=0))) > 5e-3
+    assert float(np.max(np.abs(pose.quat[:, 1:]))) > 0.03
 
 
 def test_robot_holding_torque_is_an_equilibrium_of_mjx(robot):
     c = robot["cases"]["hold"]
-    pose = jax.vmap(mp.cable_robot_pose)(c["mjx"])
+    pose = c["pose"]
     assert _max(pose.position, START[None]) < EQUILIBRIUM_DRIFT_TOL
     assert _max(pose.quat, IDENT[None]) < EQUILIBRIUM_DRIFT_TOL
-    assert float(jnp.max(jnp.abs(c["mjx"].qvel))) < EQUILIBRIUM_DRIFT_TOL
+    assert float(np.max(np.abs(c["mjx"].qvel))) < EQUILIBRIUM_DRIFT_TOL
     # theta stays at the IK of the start pose
     theta0 = cable_robot.inverse_kinematics(c["p"], jnp.asarray(START), jnp.asarray(IDENT))
     assert _max(c["joints"][0], theta0[None]) < EQUILIBRIUM_DRIFT_TOL / c["p"].pulley_radius
@@ -356,9 +367,10 @@ def test_positive_torque_pays_cable_out():
     np.testing.assert_allclose(mjm.actuator_gear[:, 0], 1 / float(p.pulley_radius), rtol=1e-15)
 
 
-def test_step_rejects_dt_that_is_not_a_multiple_of_the_timestep():
+def test_explicit_model_step_rejects_dt_that_is_not_a_multiple_of_its_timestep():
     p = pendulum.default_params()
-    plant = mp.pendulum_plant(p, DT)  # timestep 1 ms
+    _, model = mp.pendulum_model(p, DT)  # timestep 1 ms
+    plant = mp.pendulum_plant(p, model=model)
     with pytest.raises(ValueError, match="multiple"):
         plant.step(p, plant.initial_state(p), jnp.zeros(1), 1.5e-3)
 
@@ -386,7 +398,59 @@ def test_export_mjcf(tmp_path):
     assert _max(d.qpos, q0) < 1e-9
 
 
-@pytest.mark.skip(reason="needs the lead's closed-loop rollout (jaxmpc.rollout): run the paper's "
-                  "MPC on both backends and compare tracking errors")
-def test_closed_loop_hand_written_vs_mjx():
-    pass
+# --------------------------------------- closed loop through jaxmpc.rollout
+
+# Compiling the closed loop on MJX costs ~10 s (pendulum) and ~20 s (robot) of
+# CPU on top of the hand-written loops, which does not fit the suite's budget:
+# opt in with JAXMPC_SLOW=1.
+slow = pytest.mark.skipif(not os.environ.get("JAXMPC_SLOW"),
+                          reason="closed loop on MJX: ~45 s of CPU compile; set JAXMPC_SLOW=1")
+# Robot, position MPC (H_p = 14), quantised encoders, 1.2 s: the plants agree
+# to ~1e-13 rad, so every encoder reading and every current is the same
+# (measured: max |d theta| 1e-13 rad, max |d u| = 0 A).
+CLOSED_LOOP_THETA_TOL = 1e-9  # [rad]
+# Pendulum, velocity MPC (H_p = 4): without Coulomb friction the same
+# (measured 6e-15 rad/s, equal currents); with it, dry vs tanh friction flips
+# a few encoder quanta (0.048 rad/s) near velocity reversals, which the velocity
+# law turns into current differences (measured max 1.2 A, 0.034 rad/s), while
+# the RMS tracking error agrees to 3e-5 relative.
+CLOSED_LOOP_QD_TOL = 1e-9  # [rad/s], frictionless
+CLOSED_LOOP_RMS_RTOL = 1e-3  # with friction
+
+
+@functools.lru_cache(maxsize=None)
+def _jitted_rollout(cfg):
+    from jaxmpc import rollout as R
+
+    return jax.jit(functools.partial(R.rollout, cfg))
+
+
+def _closed_loops(kind, task, duration, **scenario):
+    from jaxmpc import rollout as R
+
+    out = {}
+    for backend in ("jax", "mjx"):
+        cfg = R.LoopConfig(plant=kind, task=task, backend=backend, duration=duration, traces=True)
+        metrics = _jitted_rollout(cfg)(R.default_scenario(cfg, **scenario))
+        out[backend] = jax.tree_util.tree_map(np.asarray, metrics)
+    return out["jax"], out["mjx"]
+
+
+@slow
+def test_closed_loop_robot_position_mpc_hand_written_vs_mjx():
+    a, b = _closed_loops("cable_robot", "position", 1.2)
+    assert not a.diverged and not b.diverged
+    assert _max(a.traces.y, b.traces.y) < CLOSED_LOOP_THETA_TOL
+    np.testing.assert_allclose(b.rms_error, a.rms_error, rtol=1e-6)
+    np.testing.assert_allclose(b.min_tension, a.min_tension, rtol=1e-6)
+
+
+@slow
+def test_closed_loop_pendulum_velocity_mpc_hand_written_vs_mjx():
+    p = pendulum.default_params()
+    a, b = _closed_loops("pendulum", "velocity", 1.0,
+                         plant=params.replace(p, coulomb_friction=jnp.asarray(0.0)))
+    assert _max(a.traces.y, b.traces.y) < CLOSED_LOOP_QD_TOL
+    a, b = _closed_loops("pendulum", "velocity", 1.0)
+    assert not a.diverged and not b.diverged
+    np.testing.assert_allclose(b.rms_error, a.rms_error, rtol=CLOSED_LOOP_RMS_RTOL)

@@ -11,16 +11,22 @@ an `mjx.Model` (for JAX). The MJX plants follow the plant contract:
 so a rollout written for the hand-written plants runs unchanged.
 
 Design: `plant_params` IS the physical parameter pytree of the hand-written
-plant (not an `mjx.Model`). The compiled `mjx.Model` is built once from
-concrete values and closed over by `step`; every call maps the (possibly traced,
-vmapped or differentiated) physical parameters onto the model fields that
-depend on them with `pendulum_with_params` / `cable_robot_with_params`
-(`model.replace(...)`, a handful of array writes). So a batch of variants is a
-batch of parameter pytrees with a leading axis, exactly as for the
-hand-written plants, and nothing in a sweep needs to know which backend runs.
-Only what changes array shapes or constraint rows is fixed at build time:
-the time step, the number of substeps, and (pendulum) the presence of the
-friction constraint row.
+plant (not an `mjx.Model`). `pendulum_step` / `cable_robot_step` compile the
+default model once per MuJoCo timestep (dt / p.substeps; cached) and, on every
+call, map the (possibly traced, vmapped or differentiated) parameters onto the
+model fields that depend on them with `pendulum_with_params` /
+`cable_robot_with_params` (`model.replace(...)`, a handful of array writes).
+A batch of variants is therefore a batch of parameter pytrees with a leading
+axis, exactly as for the hand-written plants, and nothing in a sweep needs to
+know which backend runs (`rollout_plant(cfg)` serves `jaxmpc.rollout`). Only
+what fixes array shapes or constraint rows is decided at build time: the
+timestep, the substep count (p.substeps, static, as in the hand-written
+plants), and (pendulum) the presence of the friction constraint row.
+
+Integrator: `rk4_step`, MuJoCo C 4.0.1's RK4 written on `mjx.forward` (it
+matches `mujoco.mj_step` to rounding). It is 4th order for the free joint's
+orientation, as is the hand-written plant's RK-Munthe-Kaas step; MJX 3.17's
+own `mjx.step` is only 2nd order there (available with use_mjx_step=True).
 
 Pendulum model
 --------------
@@ -74,17 +80,20 @@ physics with 12 DOF, 6 soft constraint rows (solref/solimp, i.e. slightly
 elastic cables) and a constraint solve per stage. It is slower and less exact,
 so it is not used.
 
-Remaining differences from `jaxmpc.cable_robot`, all small (see the tests):
-  * Orientation integration. MuJoCo's RK4 integrates the free joint's
-    quaternion from the step start with each stage's body angular velocity
-    (no dexp^-1 correction); the hand-written plant uses RK-Munthe-Kaas with
-    dexp^-1 to third order. Both are 4th order in the twist; they differ at
-    O(h^5 |omega|) per step.
+Remaining differences from `jaxmpc.cable_robot` (measured in the tests over
+1 s open loop at h = 1 ms: position 3e-14 m, quaternion 9e-13, pulley angles
+1e-11 rad; closed loop with quantised encoders: the same currents):
+  * The same rigid-cable ODE (Newton-Euler with reflected pulley inertia vs
+    MuJoCo's tendon armature; equal to rounding) under two variants of the
+    same 4th-order integrator (RK4 with dexp^-1 to third order; the
+    hand-written plant rotates in world axes, q = exp(phi) q0, MuJoCo in
+    body axes, q = q0 exp(phi)); they differ by truncation error, O(h^4).
   * MuJoCo's free-joint velocity is [CoM velocity (world), omega (body
     axes)]; the hand-written twist has omega in world axes. `joints`,
     `cable_robot_initial_state` and `cable_robot_pose` convert.
   * Both keep the gyroscopic term omega x I omega (MuJoCo always does);
     `CableRobotParams.gyroscopic = 0` has no MJX counterpart.
+  * Cable tensions are derived quantities in both (`cable_robot_tensions`).
 
 Control input: the contract's `step` takes motor torque, hence gear 1/r
 (robot) and 1 (pendulum). The issue's current-driven actuator (gear K_m / r,
@@ -92,18 +101,22 @@ ctrl = current [A], ctrlrange = +-current_limit) is what `export_mjcf` writes
 by default, for use outside jaxmpc; `*_mjcf(p, control="current")` builds it.
 
 Example:
-    >>> from jaxmpc import cable_robot
+    >>> from jaxmpc import cable_robot, params
     >>> from jaxmpc.plants import mjx as mjx_plants
     >>> p = cable_robot.default_params()
     >>> plant = mjx_plants.cable_robot_plant(p)
     >>> s = plant.initial_state(p, [0.0, 0.0, 0.4], [1.0, 0.0, 0.0, 0.0])
-    >>> s = plant.step(plant.params, s, jnp.zeros(6), 2e-3)
+    >>> hold = cable_robot.bias(p, s.qpos[:3], s.qpos[3:], jnp.zeros(6))  # < 0: winding
+    >>> s = jax.jit(plant.step, static_argnums=3)(plant.params, s, hold, 2e-3)
     >>> theta, theta_dot = plant.joints(plant.params, s)
+    >>> masses = jnp.array([0.5, 0.6, 0.7])  # a batch of payloads: vmap the parameters
+    >>> batch = jax.vmap(lambda m: plant.step(params.replace(p, mass=m), s, hold, 2e-3))(masses)
 """
 
 from __future__ import annotations
 
 import copy
+import functools
 from pathlib import Path
 from typing import Any, Callable, Literal, NamedTuple
 
@@ -365,14 +378,13 @@ def pendulum_model(
     """
     mjm = mujoco.MjModel.from_xml_string(pendulum_mjcf(p, dt, substeps))
     assert mjm.nbody == 2 and mjm.nq == 1 and mjm.nu == 1
-    src = mjm
-    if friction_row and mjm.dof_frictionloss[0] == 0:
-        src = copy.copy(mjm)
-        src.dof_frictionloss[:] = 1.0
-        m = mjx.put_model(src)
-        floss = np.full_like(mjm.dof_frictionloss, MIN_FRICTIONLOSS)
-        return mjm, m.replace(dof_frictionloss=jnp.asarray(floss, m.dof_damping.dtype))
-    return mjm, mjx.put_model(src)
+    if not (friction_row and mjm.dof_frictionloss[0] == 0):
+        return mjm, mjx.put_model(mjm)
+    with_row = copy.copy(mjm)  # a deep copy
+    with_row.dof_frictionloss[:] = 1.0
+    m = mjx.put_model(with_row)
+    floss = np.full_like(mjm.dof_frictionloss, MIN_FRICTIONLOSS)
+    return mjm, m.replace(dof_frictionloss=jnp.asarray(floss, m.dof_damping.dtype))
 
 
 def cable_robot_model(
@@ -407,11 +419,13 @@ def pendulum_with_params(model: mjx.Model, p: PendulumParams) -> mjx.Model:
     `p` may be traced (vmapped, differentiated). Fields written: body_mass,
     body_subtreemass, body_ipos (l_c), body_inertia (I_pivot - m l_c^2),
     dof_armature (rotor inertia), dof_damping (V), dof_frictionloss (F_c,
-    at least MIN_FRICTIONLOSS),
-    dof_invweight0 (1 / total inertia, which scales the friction row's
-    softness as MuJoCo's mj_setConst would) and opt.gravity.
-    Unused by MJX: torque_constant, current_limit, encoder, coulomb_velocity_scale.
-    The friction row must exist in `model` (see `pendulum_model`).
+    at least MIN_FRICTIONLOSS), dof_invweight0 (1 / total inertia, which
+    scales the friction row's softness as MuJoCo's mj_setConst would) and
+    opt.gravity. Not model fields: substeps (static; it picks the timestep in
+    `pendulum_step`); unused: torque_constant, current_limit, encoder,
+    coulomb_velocity_scale (MuJoCo's friction is not smoothed).
+    The friction row must exist in `model` (see `pendulum_model`), or the
+    Coulomb friction is silently ignored.
     """
     ref = model.body_mass
     m = _like(p.mass, ref)
@@ -439,8 +453,9 @@ def cable_robot_with_params(model: mjx.Model, p: CableRobotParams) -> mjx.Model:
     `p` may be traced. Fields written: body_mass, body_subtreemass,
     body_inertia (payload), site_pos (b, a_local), tendon_armature
     (I_p / r^2), tendon_damping (K_nu / r^2), actuator_gear (1 / r: ctrl is
-    torque) and opt.gravity. Unused: torque_constant, current_limit, encoder,
-    substeps (fixed at build time), gyroscopic (MuJoCo always has it).
+    torque) and opt.gravity. Not model fields: substeps (static; it picks the
+    timestep in `cable_robot_step`); unused: torque_constant, current_limit,
+    encoder, gyroscopic (MuJoCo always has the gyroscopic term).
     """
     ref = model.body_mass
     r = jnp.broadcast_to(_like(p.pulley_radius, ref), (N_CABLES,))
@@ -448,7 +463,8 @@ def cable_robot_with_params(model: mjx.Model, p: CableRobotParams) -> mjx.Model:
     kv = jnp.broadcast_to(_like(p.viscous_friction, ref), (N_CABLES,))
     m = _like(p.mass, ref)
     zero = jnp.zeros((), ref.dtype)
-    site_pos = jnp.concatenate([_like(p.b, ref), _like(p.a_local, ref)], axis=0)
+    site_pos = model.site_pos.at[_B_SITES].set(_like(p.b, ref)).at[_A_SITES].set(
+        _like(p.a_local, ref))
     return model.replace(
         body_mass=model.body_mass.at[_EE].set(m),
         body_subtreemass=jnp.stack([m, m]),
@@ -488,7 +504,8 @@ def _integrate_pos(model: mjx.Model, qpos: jax.Array, qvel: jax.Array, h) -> jax
 
     for jtype in np.asarray(model.jnt_type):
         if jtype == mujoco.mjtJoint.mjJNT_FREE:
-            out += [qpos[qi:qi + 3] + h * qvel[vi:vi + 3], quat(qpos[qi + 3:qi + 7], qvel[vi + 3:vi + 6])]
+            out += [qpos[qi:qi + 3] + h * qvel[vi:vi + 3],
+                    quat(qpos[qi + 3:qi + 7], qvel[vi + 3:vi + 6])]
             qi, vi = qi + 7, vi + 6
         elif jtype == mujoco.mjtJoint.mjJNT_BALL:
             out.append(quat(qpos[qi:qi + 4], qvel[vi:vi + 3]))
@@ -535,12 +552,14 @@ def rk4_step(model: mjx.Model, d: mjx.Data) -> mjx.Data:
     qpos (+)= h sum_i B[i] k_i. For hinge and slide joints k_i is the stage
     velocity. For free and ball joints the orientation is q0 exp(phi) and k_i
     is the Lie-algebra rate dexp^-1_phi(omega_i) (Runge-Kutta-Munthe-Kaas),
-    which keeps the orientation 4th order. This is what MuJoCo C 4.0.1 does
-    (it matches `mujoco.mj_step` bit for bit in one step on the robot;
-    tests/test_mjx.py checks trajectories). MJX 3.17's own `mjx.step` skips
-    the dexp^-1 term, which makes its orientation only 2nd order (its error
-    drops 4x, not 16x, when h halves), so it drifts from MuJoCo C by ~1e-8
-    over a second of the robot's motion.
+    which keeps the orientation 4th order. This is what MuJoCo C 4.0.1 does:
+    the same stages evaluated with C's mj_forward reproduce `mujoco.mj_step`
+    bit for bit, and on mjx.forward they agree with it to ~1e-16 per step
+    (tests/test_mjx.py checks 1 s trajectories to 1e-11). MJX 3.17's own
+    `mjx.step` skips the dexp^-1 term, which makes its orientation only 2nd
+    order (its one-step error drops 4x, not 16x, when h halves), so it
+    drifts from MuJoCo C by ~1e-8 over a second of the robot's motion at
+    h = 0.5 ms.
 
     The stages run in a rolled `lax.scan`, so the compiled program holds one
     copy of `mjx.forward` (mjx.step holds four): about 2x faster to compile
@@ -601,6 +620,7 @@ def mjx_step(model: mjx.Model, data: mjx.Data, state: MjxState, ctrl: jax.Array,
 
 
 def _make_step(model: mjx.Model, with_params: Callable, use_mjx_step: bool) -> Callable:
+    """step(p, state, torque, dt) on an explicitly given model."""
     if model.opt.integrator != mujoco.mjtIntegrator.mjINT_RK4:
         raise ValueError("the MJX plants need an RK4 model (integrator=\"RK4\")")
     data = mjx.make_data(model)
@@ -608,10 +628,30 @@ def _make_step(model: mjx.Model, with_params: Callable, use_mjx_step: bool) -> C
 
     def step(p, state: MjxState, torque: jax.Array, dt) -> MjxState:
         """Advances the plant by dt [s] (a Python float) under constant torque [N m]."""
-        return mjx_step(with_params(model, p), data, state, torque,
-                        substep_count(dt, timestep), use_mjx_step)
+        n = substep_count(dt, timestep)
+        return mjx_step(with_params(model, p), data, state, torque, n, use_mjx_step)
 
     return step
+
+
+@functools.lru_cache(maxsize=None)
+def _default_model(kind: str, timestep: float, x64: bool) -> tuple[mjx.Model, mjx.Data]:
+    """The default-parameter model of `kind` with MuJoCo timestep `timestep`
+    and a template Data (cached per timestep and float width). Built eagerly
+    even when first asked for inside a jit trace."""
+    del x64  # part of the cache key: put_model makes float32 or float64 arrays
+    with jax.ensure_compile_time_eval():
+        if kind == "pendulum":
+            _, model = pendulum_model(pendulum.default_params(), dt=timestep, substeps=1)
+        else:
+            _, model = cable_robot_model(cable_robot.default_params(), dt=timestep, substeps=1)
+        return model, mjx.make_data(model)
+
+
+def _contract_step(kind: str, with_params: Callable, p, state: MjxState, torque, dt) -> MjxState:
+    timestep = float(dt) / p.substeps
+    model, data = _default_model(kind, timestep, bool(jax.config.jax_enable_x64))
+    return mjx_step(with_params(model, p), data, state, torque, p.substeps)
 
 
 # ---------------------------------------------------------------- pendulum
@@ -630,36 +670,40 @@ def pendulum_joints(p: PendulumParams, state: MjxState) -> tuple[jax.Array, jax.
     return state.qpos, state.qvel
 
 
+def pendulum_step(p: PendulumParams, state: MjxState, torque: jax.Array, dt) -> MjxState:
+    """Advances the MJX pendulum by dt [s] under a constant torque (1,) [N m].
+
+    The plant contract, as `jaxmpc.pendulum.step`: p.substeps MuJoCo RK4
+    steps of dt / p.substeps. `dt` must be a Python float. The model is
+    compiled once per timestep from the default parameters (cached) and
+    every physical field is then taken from `p` (`pendulum_with_params`), so
+    `p` may be traced, vmapped or differentiated.
+    """
+    return _contract_step("pendulum", pendulum_with_params, p, state, torque, dt)
+
+
 def pendulum_plant(
     p: PendulumParams,
-    dt: float | None = None,
-    substeps: int | None = None,
     model: mjx.Model | None = None,
     use_mjx_step: bool = False,
 ) -> Plant:
     """The MJX pendulum behind the plant contract.
 
     Args:
-      p: concrete parameters used to build the model, and `Plant.params`.
-      dt: control period [s] the model is built for (default 1/servo_rate_hz);
-        `step` accepts any whole multiple of dt / substeps.
-      substeps: MuJoCo RK4 steps per dt (default p.substeps, as the
-        hand-written plant).
-      model: an already compiled mjx.Model (from `pendulum_model`) to reuse.
-      use_mjx_step: integrate with MJX's own `mjx.step` instead of
-        `rk4_step` (MuJoCo C's RK4; see there).
+      p: the parameters (`Plant.params`); p.substeps MuJoCo steps per `step`,
+        as in the hand-written plant.
+      model: step this compiled mjx.Model instead (from `pendulum_model`;
+        `step`'s dt must then be a whole multiple of its timestep).
+      use_mjx_step: with `model`, integrate with MJX's own `mjx.step`
+        instead of `rk4_step` (identical for a hinge).
     """
     if model is None:
-        _, model = pendulum_model(p, dt, substeps)
+        return Plant(p, pendulum_initial_state, pendulum_step, pendulum_joints)
     step = _make_step(model, pendulum_with_params, use_mjx_step)
     return Plant(p, pendulum_initial_state, step, pendulum_joints)
 
 
 # -------------------------------------------------------------- cable robot
-
-
-def _quat_to_rotation(quat):
-    return cable_robot.quat_to_rotation(quat)
 
 
 def cable_robot_initial_state(
@@ -675,7 +719,7 @@ def cable_robot_initial_state(
     dtype = jnp.result_type(p.mass)
     as3 = lambda x: jnp.broadcast_to(jnp.asarray(x, dtype), (3,))  # noqa: E731
     q = cable_robot.quat_normalize(jnp.asarray(quat, dtype))
-    omega_body = _quat_to_rotation(q).T @ as3(angular_velocity)
+    omega_body = cable_robot.quat_to_rotation(q).T @ as3(angular_velocity)
     return MjxState(
         jnp.concatenate([as3(position), q]),
         jnp.concatenate([as3(velocity), omega_body]),
@@ -686,7 +730,7 @@ def cable_robot_initial_state(
 def cable_robot_pose(state: MjxState) -> cable_robot.CableRobotState:
     """The MJX state as a hand-written `CableRobotState` (world-axes twist)."""
     quat = state.qpos[3:7]
-    omega = _quat_to_rotation(quat) @ state.qvel[3:6]
+    omega = cable_robot.quat_to_rotation(quat) @ state.qvel[3:6]
     return cable_robot.CableRobotState(state.qpos[:3], quat, state.qvel[:3], omega)
 
 
@@ -700,18 +744,72 @@ def cable_robot_joints(p: CableRobotParams, state: MjxState) -> tuple[jax.Array,
     return cable_robot.joints(p, cable_robot_pose(state))
 
 
+def cable_robot_step(p: CableRobotParams, state: MjxState, torque: jax.Array, dt) -> MjxState:
+    """Advances the MJX robot by dt [s] under constant motor torques (6,) [N m].
+
+    The plant contract, as `jaxmpc.cable_robot.step` (p.substeps MuJoCo RK4
+    steps of dt / p.substeps; dt a Python float; see `pendulum_step` for the
+    cached model and the traced parameters).
+    """
+    return _contract_step("cable_robot", cable_robot_with_params, p, state, torque, dt)
+
+
+def cable_robot_tensions(p: CableRobotParams, state: MjxState, torque: jax.Array) -> jax.Array:
+    """Cable tensions (6,) [N] (positive = taut) under motor torques (6,) [N m].
+
+    A MuJoCo tendon is a massless length coordinate, so the tension is
+    derived: from each pulley's balance (I_p/r^2) rhoddot = tau/r + t -
+    (K_nu/r^2) rhodot, the same expression as `jaxmpc.cable_robot.cable_tensions`,
+    evaluated on the MJX state (whose accelerations equal the hand-written
+    plant's to rounding; tests/test_mjx.py). Computing it analytically avoids
+    an extra `mjx.forward` per control step.
+    """
+    return cable_robot.cable_tensions(p, cable_robot_pose(state), torque)
+
+
 def cable_robot_plant(
     p: CableRobotParams,
-    dt: float | None = None,
-    substeps: int | None = None,
     model: mjx.Model | None = None,
     use_mjx_step: bool = False,
 ) -> Plant:
-    """The MJX cable robot behind the plant contract (arguments as `pendulum_plant`)."""
+    """The MJX cable robot behind the plant contract (arguments as `pendulum_plant`;
+    `use_mjx_step` makes the orientation 2nd order, see `rk4_step`)."""
     if model is None:
-        _, model = cable_robot_model(p, dt, substeps)
+        return Plant(p, cable_robot_initial_state, cable_robot_step, cable_robot_joints)
     step = _make_step(model, cable_robot_with_params, use_mjx_step)
     return Plant(p, cable_robot_initial_state, step, cable_robot_joints)
+
+
+# ------------------------------------------------------------ jaxmpc.rollout
+
+
+class RolloutPlant(NamedTuple):
+    """The plant functions `jaxmpc.rollout.rollout` calls (its `_Plant`)."""
+
+    initial_state: Callable
+    step: Callable
+    joints: Callable
+    tensions: Callable
+
+
+def rollout_plant(cfg: Any) -> RolloutPlant:
+    """The MJX plant for a `jaxmpc.rollout.LoopConfig` (cfg.plant).
+
+    initial_state(p) for the pendulum (hanging still); initial_state(p, traj)
+    for the robot (at traj.start, identity orientation, at rest).
+    """
+    if cfg.plant == "pendulum":
+        def no_tension(p, state, torque):
+            return jnp.full((N_CABLES,), jnp.inf, state.qpos.dtype)
+
+        return RolloutPlant(lambda p: pendulum_initial_state(p), pendulum_step, pendulum_joints,
+                            no_tension)
+
+    def init(p, traj):
+        ident = jnp.asarray([1.0, 0.0, 0.0, 0.0], jnp.result_type(p.mass))
+        return cable_robot_initial_state(p, traj.start, ident)
+
+    return RolloutPlant(init, cable_robot_step, cable_robot_joints, cable_robot_tensions)
 
 
 # ------------------------------------------------------------------- export
@@ -731,12 +829,12 @@ def export_mjcf(out_dir: str | Path, control: Control = "current") -> list[Path]
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    pp = pendulum.default_params()
-    rp = cable_robot.default_params()
-    start = np.asarray(cable_robot.default_trajectory().start, np.float64)
-    ident = jnp.asarray([1.0, 0.0, 0.0, 0.0], rp.mass.dtype)
-    hold = np.asarray(cable_robot.bias(rp, jnp.asarray(start, rp.mass.dtype), ident,
-                                       jnp.zeros(N_CABLES, rp.mass.dtype)), np.float64)
+    with jax.enable_x64(True):  # the file's numbers are the TOML's, not float32-rounded
+        pp = pendulum.default_params()
+        rp = cable_robot.default_params()
+        start = np.asarray(cable_robot.default_trajectory().start, np.float64)
+        hold = np.asarray(cable_robot.bias(
+            rp, jnp.asarray(start), jnp.asarray([1.0, 0.0, 0.0, 0.0]), jnp.zeros(N_CABLES)))
     if control == "current":
         hold = hold / _per_axis(rp.torque_constant)
     paths = [out / "pendulum.xml", out / "cable_robot.xml"]
@@ -754,6 +852,8 @@ __all__ = [
     "cable_robot_model",
     "cable_robot_plant",
     "cable_robot_pose",
+    "cable_robot_step",
+    "cable_robot_tensions",
     "cable_robot_with_params",
     "export_mjcf",
     "mjx_step",
@@ -762,7 +862,10 @@ __all__ = [
     "pendulum_mjcf",
     "pendulum_model",
     "pendulum_plant",
+    "pendulum_step",
     "pendulum_with_params",
     "rk4_step",
+    "rollout_plant",
+    "RolloutPlant",
     "substep_count",
 ]
