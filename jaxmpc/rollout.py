@@ -358,6 +358,31 @@ def target_at(cfg: LoopConfig, ref: references.JointReference, k) -> control.Tar
 # ------------------------------------------------------------------ rollout
 
 
+class _Stats(NamedTuple):
+    """Running sums over the steps before a divergence (metrics are computed
+    online, so memory does not grow with the run length or the batch)."""
+
+    count: jax.Array
+    sum_err2: jax.Array
+    max_err: jax.Array
+    sum_u2: jax.Array
+    sum_du2: jax.Array
+    overshoot: jax.Array
+    last_outside: jax.Array
+    min_tension: jax.Array
+    max_residual: jax.Array
+
+
+def _end_of_move(cfg: LoopConfig, sc: Scenario, ref: references.JointReference):
+    """(t_end [s], final reference (n,), direction of the move (n,) in {-1, 0, 1})."""
+    t_end = move_end_time(cfg, sc.reference)
+    signal = ref.vel if cfg.task == "velocity" else ref.pos
+    k_end = jnp.clip(jnp.round(t_end / cfg.Ts).astype(jnp.int32), 1, cfg.n_steps - 1)
+    final = signal[k_end]
+    direction = jnp.sign(final - signal[k_end - 1] if cfg.task == "velocity" else final - signal[0])
+    return t_end, final, direction
+
+
 def rollout(cfg: LoopConfig, scenario: Scenario) -> Metrics:
     """Runs one closed loop and returns its Metrics (traces when cfg.traces)."""
     sc = scenario
@@ -365,8 +390,12 @@ def rollout(cfg: LoopConfig, scenario: Scenario) -> Metrics:
     ref = joint_reference(cfg, sc.model, sc.reference)
     controller = build_controller(cfg, sc)
     velocity = cfg.task == "velocity"
+    t_end, final, direction = _end_of_move(cfg, sc, ref)
+    dtype = sc.model.mass.dtype
+    n = cfg.n_joints
 
-    def body(c: _Carry, k):
+    def body(carry, k):
+        c, st = carry
         key, sub = jax.random.split(c.key)
         nxt, sig = loop_step(cfg, sc, plant, controller, c.loop, target_at(cfg, ref, k), sub)
         y = sig["theta_dot"] if velocity else sig["theta"]
@@ -376,60 +405,47 @@ def rollout(cfg: LoopConfig, scenario: Scenario) -> Metrics:
         alive = c.alive & ok
         # A diverged run freezes at its last finite state, so no NaN propagates.
         nxt = jax.tree_util.tree_map(lambda a, b: jnp.where(alive, a, b), nxt, c.loop)
-        out = dict(alive=alive, err=err, y=y, r=r, q_meas=sig["q_meas"], u=sig["u"],
-                   du=sig["du"], tension=sig["tension"], residual=sig["residual"])
-        return _Carry(nxt, key, alive), out
+        live = lambda x: jnp.where(alive & jnp.isfinite(x), x, 0.0)  # noqa: E731
+        e, u, du = live(err), live(sig["u"]), live(sig["du"])
+        t = k * cfg.Ts
+        after = alive & (t >= t_end - 1e-9)
+        beyond = jnp.where(after, jnp.maximum(live((y - final) * direction), 0.0), 0.0)
+        outside = after & jnp.any(jnp.abs(e) > cfg.band)
+        st = _Stats(
+            st.count + alive, st.sum_err2 + e**2, jnp.maximum(st.max_err, jnp.abs(e)),
+            st.sum_u2 + u**2, st.sum_du2 + du**2, jnp.maximum(st.overshoot, beyond),
+            jnp.where(outside, t + cfg.Ts, st.last_outside),
+            jnp.minimum(st.min_tension, jnp.min(jnp.where(alive, sig["tension"], jnp.inf))),
+            jnp.maximum(st.max_residual, jnp.where(alive, sig["residual"], 0.0)))
+        trace = None
+        if cfg.traces:
+            trace = (t, y, r, sig["q_meas"], sig["u"], sig["tension"])
+        return (_Carry(nxt, key, alive), st), trace
 
+    zeros = jnp.zeros(n, dtype)
+    stats0 = _Stats(jnp.zeros((), jnp.int32), zeros, zeros, zeros, zeros, zeros,
+                    jnp.asarray(t_end, dtype), jnp.asarray(jnp.inf, dtype), jnp.zeros((), dtype))
     carry0 = _Carry(initial_loop_state(cfg, sc, plant, controller), sc.key, jnp.array(True))
-    _, out = jax.lax.scan(body, carry0, jnp.arange(cfg.n_steps))
-    return _metrics(cfg, sc, out, ref)
+    (last, stats), trace = jax.lax.scan(body, (carry0, stats0), jnp.arange(cfg.n_steps))
+    return _metrics(cfg, t_end, last.alive, stats, None if trace is None else Traces(*trace))
 
 
-def _masked(x, mask):
-    """Zeros where the run had diverged (and any non-finite value)."""
-    m = mask.reshape(mask.shape + (1,) * (x.ndim - 1))
-    return jnp.where(m & jnp.isfinite(x), x, 0.0)
-
-
-def _metrics(cfg: LoopConfig, sc: Scenario, out: dict, ref: references.JointReference) -> Metrics:
-    alive = out["alive"]
-    count = jnp.maximum(jnp.sum(alive), 1)
-    err = _masked(out["err"], alive)
-    u = _masked(out["u"], alive)
-    du = _masked(out["du"], alive)
-    rms = lambda x: jnp.sqrt(jnp.sum(x**2, axis=0) / count)  # noqa: E731
-    t = jnp.arange(cfg.n_steps) * cfg.Ts
-
-    # End of the move: the reference has stopped; overshoot is signed along the move.
-    t_end = move_end_time(cfg, sc.reference)
-    after = (t >= t_end - 1e-9) & alive
-    signal = ref.vel if cfg.task == "velocity" else ref.pos
-    k_end = jnp.clip(jnp.round(t_end / cfg.Ts).astype(jnp.int32), 1, cfg.n_steps - 1)
-    final = signal[k_end]
-    direction = jnp.sign(final - signal[k_end - 1] if cfg.task == "velocity" else final - signal[0])
-    beyond = (out["y"] - final) * direction
-    overshoot = jnp.max(jnp.where(after[:, None], jnp.maximum(beyond, 0.0), 0.0), axis=0)
-    outside = after & jnp.any(jnp.abs(err) > cfg.band, axis=1)
-    last_outside = jnp.max(jnp.where(outside, t + cfg.Ts, t_end))
-    settling = jnp.where(jnp.all(alive), jnp.maximum(last_outside - t_end, 0.0),
-                         cfg.duration - t_end)
-
-    tension = jnp.where(alive[:, None], out["tension"], jnp.inf)
-    traces = None
-    if cfg.traces:
-        traces = Traces(t, out["y"], out["r"], out["q_meas"], out["u"], out["tension"])
+def _metrics(cfg: LoopConfig, t_end, alive, st: _Stats, traces: Traces | None) -> Metrics:
+    count = jnp.maximum(st.count, 1)
+    rms = lambda total: jnp.sqrt(total / count)  # noqa: E731
+    settling = jnp.where(alive, jnp.maximum(st.last_outside - t_end, 0.0), cfg.duration - t_end)
     clean = lambda x: jnp.nan_to_num(x, nan=0.0, posinf=jnp.inf)  # noqa: E731
     return Metrics(
-        rms_error=clean(rms(err)),
-        max_error=clean(jnp.max(jnp.abs(err), axis=0)),
-        sse=clean(jnp.sum(err**2)),
-        overshoot=clean(overshoot),
+        rms_error=clean(rms(st.sum_err2)),
+        max_error=clean(st.max_err),
+        sse=clean(jnp.sum(st.sum_err2)),
+        overshoot=clean(st.overshoot),
         settling_time=clean(settling),
-        rms_current=clean(rms(u)),
-        rms_du=clean(rms(du)),
-        min_tension=jnp.nan_to_num(jnp.min(tension), nan=0.0, posinf=jnp.inf),
-        max_fk_residual=clean(jnp.max(jnp.where(alive, out["residual"], 0.0))),
-        diverged=~jnp.all(alive),
+        rms_current=clean(rms(st.sum_u2)),
+        rms_du=clean(rms(st.sum_du2)),
+        min_tension=clean(st.min_tension),
+        max_fk_residual=clean(st.max_residual),
+        diverged=~alive,
         traces=traces,
     )
 
