@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -11,6 +12,10 @@ def _sweep(args) -> int:
     from jaxmpc import report, sweep
 
     specs = [sweep.load_spec(s) for s in args.spec]  # validate all before running any
+    if args.chunk_size is not None:
+        if args.chunk_size < 1:
+            raise ValueError(f"--chunk-size: got {args.chunk_size}; expected an integer >= 1")
+        specs = [dataclasses.replace(s, chunk_size=args.chunk_size) for s in specs]
     for spec, path in zip(specs, args.spec):
         out = Path(args.out) / spec.name if args.out else Path("results") / spec.name
         print(f"== {path}: {spec.n_variants} variants x {len(spec.controllers)} controllers -> {out}")
@@ -53,6 +58,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue an interrupted sweep")
     p.add_argument("--force", action="store_true", help="overwrite an existing output")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--chunk-size", type=int, help="variants per compiled call (overrides the spec)")
     p.set_defaults(func=_sweep)
 
     p = sub.add_parser("report", help="summary table and plots of a results folder")

@@ -543,8 +543,9 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, resume: bool = False, for
         shutil.rmtree(out)
     if resume and (out / "meta.json").exists():
         old = json.loads((out / "meta.json").read_text())
-        if old["spec"] != spec.source:
-            raise ValueError(f"{out}: was written by a different spec; use --force to start over")
+        if old["spec"] != spec.source or old["chunk_size"] != spec.chunk_size:
+            raise ValueError(f"{out}: was written by a different spec or chunk size; "
+                             "use --force to start over")
     chunks_dir.mkdir(parents=True, exist_ok=True)
     meta = _metadata(spec)
     _write_atomic(out / "meta.json", lambda p: p.write_text(json.dumps(meta, indent=2)))
