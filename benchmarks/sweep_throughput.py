@@ -102,6 +102,7 @@ def main() -> None:
         import numpy_closed_loop as ncl
 
         numpy_rate = ncl.throughput(cfg, base, args.numpy_variants, steps)
+        numpy_one = ncl.throughput(cfg, base, 1, min(steps, 50))
     except ImportError as e:  # pragma: no cover - reported in the table
         print(f"(NumPy baseline unavailable: {e})")
 
@@ -114,8 +115,10 @@ def main() -> None:
     print(f"per-variant jitted loop (no vmap): {loop_rate:.3e} variant-steps/s; "
           f"vmap best / loop = {best / loop_rate:.1f}x")
     if numpy_rate is not None:
-        print(f"plain NumPy closed loop (batch {args.numpy_variants}): {numpy_rate:.3e} "
-              f"variant-steps/s; vmap best / NumPy = {best / numpy_rate:.1f}x")
+        print(f"plain NumPy closed loop, vectorised over {args.numpy_variants} variants: "
+              f"{numpy_rate:.3e} variant-steps/s; vmap best / NumPy = {best / numpy_rate:.1f}x")
+        print(f"plain NumPy closed loop, one variant at a time (a per-variant loop): "
+              f"{numpy_one:.3e} variant-steps/s; vmap best / NumPy loop = {best / numpy_one:.1f}x")
 
     # Horizon length: Hp is data for the closed form, so cost should not depend on it.
     print()
