@@ -1,4 +1,4 @@
-"""Command line: `jaxmpc sweep | report | reproduce | tune | export-mjcf`."""
+"""Command line: `jaxmpc sweep | report | reproduce | tune | stability | export-mjcf`."""
 
 from __future__ import annotations
 
@@ -70,22 +70,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="mjcf")
     p.set_defaults(func=_export)
 
-    try:
-        from jaxmpc import reproduce
+    from jaxmpc import reproduce, stability, tuning
 
-        p = sub.add_parser("reproduce", help="the paper's experiments: figures and table")
-        reproduce.add_reproduce_arguments(p)
-        p.set_defaults(func=reproduce.main_reproduce)
-    except ImportError:
-        pass
-    try:
-        from jaxmpc import tuning
-
-        p = sub.add_parser("tune", help="gradient autotuning from a TOML spec")
-        tuning.add_tune_arguments(p)
-        p.set_defaults(func=tuning.main_tune)
-    except ImportError:
-        pass
+    p = sub.add_parser("reproduce", help="the paper's experiments: figures and table")
+    reproduce.add_reproduce_arguments(p)
+    p.set_defaults(func=reproduce.main_reproduce)
+    p = sub.add_parser("tune", help="gradient autotuning from a TOML spec")
+    tuning.add_tune_arguments(p)
+    p.set_defaults(func=tuning.main_tune)
+    p = sub.add_parser("stability", help="spectral-radius map of the linearised closed loop")
+    stability.add_stability_arguments(p)
+    p.set_defaults(func=stability.main_stability)
     return parser
 
 

@@ -43,7 +43,7 @@ import time
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
@@ -519,7 +519,8 @@ class SweepResult:
 
 
 def run_sweep(spec: SweepSpec, out_dir: str | Path, *, resume: bool = False, force: bool = False,
-              progress: bool = True, max_chunks: int | None = None) -> SweepResult:
+              progress: bool = True,
+              chunk_filter: Callable[[int], bool] | None = None) -> SweepResult:
     """Runs (or resumes) a sweep and writes `out_dir/results.parquet`.
 
     Args:
@@ -527,7 +528,8 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, resume: bool = False, for
       out_dir: results folder; refused if it exists unless `resume` or `force`.
       resume: skip chunks already written by an earlier, interrupted run.
       force: delete an existing output first.
-      max_chunks: stop after this many new chunks (for tests of interruption).
+      chunk_filter: run only the chunks whose index it accepts (the share of one
+        process when several hosts split a sweep; see the README).
     """
     import shutil
 
@@ -564,15 +566,14 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, resume: bool = False, for
                 tag = "_".join([controller] + [f"{k}-{v}" for k, v in static.items()])
                 jobs.append((chunks_dir / f"{tag}_{start // chunk:06d}.parquet", controller,
                              static, rows[start:start + chunk]))
-    todo = [j for j in jobs if not j[0].exists()]
+    todo = [j for i, j in enumerate(jobs)
+            if not j[0].exists() and (chunk_filter is None or chunk_filter(i))]
     total_rows = sum(len(j[3]) for j in todo)
     runners: dict = {}
     t0 = time.perf_counter()
     bar = tqdm(total=total_rows, unit="variant", disable=not progress, desc=spec.name)
     done_steps = 0
-    for i, (path, controller, static, rows) in enumerate(todo):
-        if max_chunks is not None and i >= max_chunks:
-            break
+    for path, controller, static, rows in todo:
         rate = float(static.get("servo_rate_hz", 500.0))
         extra = {k: v for k, v in static.items() if k != "servo_rate_hz"}
         cfg = loop_config(spec.plant, spec.task, controller, spec.duration, rate, spec.backend,

@@ -181,3 +181,14 @@ def test_sharded_over_four_cpu_devices_matches_one(tmp_path):
     # Sharding splits the batch, not any per-variant arithmetic; a different
     # per-device batch may vectorise reductions differently: float64 ulps.
     pd.testing.assert_frame_equal(a, b, check_exact=False, rtol=1e-12)
+
+
+def test_two_process_shares_assemble_the_same_table(tmp_path):
+    # The multi-host recipe of the README, in one process: two disjoint shares.
+    spec = sweep.load_spec(_write(tmp_path))
+    for share in (0, 1):
+        sweep.run_sweep(spec, tmp_path / "shared", resume=True, progress=False,
+                        chunk_filter=lambda i, s=share: i % 2 == s)
+    whole = sweep.run_sweep(spec, tmp_path / "whole", progress=False)
+    pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "shared" / "results.parquet"),
+                                  pd.read_parquet(whole.table_path), check_exact=True)
