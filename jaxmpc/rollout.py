@@ -56,6 +56,8 @@ class LoopConfig:
         None = 0.02 rad for position, 0.5 rad/s for velocity.
       fk_tolerance: FK residual above which a run is flagged [rad].
       traces: also return per-step traces.
+      checkpoint: wrap the scan body in `jax.checkpoint` (recomputed in the
+        backward pass), so a gradient stores only the carry per step.
     """
 
     plant: str = "cable_robot"
@@ -77,6 +79,7 @@ class LoopConfig:
     settle_band: float | None = None
     fk_tolerance: float = 1e-3
     traces: bool = False
+    checkpoint: bool = False
 
     def __post_init__(self):
         for name, allowed in (("plant", PLANTS), ("backend", BACKENDS), ("controller", CONTROLLERS),
@@ -426,7 +429,9 @@ def rollout(cfg: LoopConfig, scenario: Scenario) -> Metrics:
     stats0 = _Stats(jnp.zeros((), jnp.int32), zeros, zeros, zeros, zeros, zeros,
                     jnp.asarray(t_end, dtype), jnp.asarray(jnp.inf, dtype), jnp.zeros((), dtype))
     carry0 = _Carry(initial_loop_state(cfg, sc, plant, controller), sc.key, jnp.array(True))
-    (last, stats), trace = jax.lax.scan(body, (carry0, stats0), jnp.arange(cfg.n_steps))
+    # Rematerialise the body in the backward pass: gradient memory O(n_steps x carry).
+    step = jax.checkpoint(body) if cfg.checkpoint else body
+    (last, stats), trace = jax.lax.scan(step, (carry0, stats0), jnp.arange(cfg.n_steps))
     return _metrics(cfg, t_end, last.alive, stats, None if trace is None else Traces(*trace))
 
 

@@ -11,16 +11,17 @@ Loss of one variant (a scalar, never NaN):
     L = (the same, over the steps before divergence) + P           (diverged)
 with `Metrics.sse` the paper's criterion (summed squared joint tracking error
 [rad^2 or (rad/s)^2]). The default divergence penalty is
-P = w_sse * n_steps * n_joints * bound^2: the largest sse a run that stays
-inside the divergence bound can reach, so any diverged variant scores worse
-than any surviving one. A diverged variant contributes its penalty to the
-objective but no gradient (the gradient of its truncated sse points the wrong
-way: diverging earlier lowers it).
+P = max(w_sse, 1) * n_steps * n_joints * bound^2: at least the largest sse a
+run that stays inside the divergence bound can reach, so a diverged variant
+scores worse than any surviving one. A diverged variant contributes its
+penalty to the objective but no gradient (the gradient of its truncated sse
+points the wrong way: diverging earlier lowers it).
 
 Objective over a batch of N variants (payloads, model mismatch, noise seeds):
 the mean, or CVaR_alpha, the mean of the worst alpha-fraction of the losses
 (exact discrete form: the sorted losses weighted min(1, max(0, alpha N - j))
-/ (alpha N), j = 0, 1, ... from the worst; alpha = 1 is the mean).
+/ (alpha N), j = 0, 1, ... from the worst; alpha = 1 is the mean, alpha <= 1/N
+the worst variant).
 
 Parameterisation (the optimiser sees `theta`, a dict of arrays):
     kp, ki, kd = exp(theta["log_kp"]), ...          per joint (n,) or shared (1,)
@@ -32,21 +33,42 @@ ki: kp x 1 s^-1, kp: 1e-3). Hp enters the closed-form laws only through P1,
 P2, P3 (position) or 1 + 2 Hp (velocity), so it has a gradient; it is rounded
 at the end and checked against an exhaustive sweep over the integers.
 
+Multi-start: `starts` copies of theta run at once under `jax.vmap`; start 0
+is the starting point itself, the others add N(0, spread^2) to its log-gains
+(drawn from PRNGKey(seed)). Each start keeps its best evaluated point; the
+best over starts is returned. The learning rate lives in the optax state
+(`optax.inject_hyperparams`), so changing it does not recompile.
+
 Gradients: reverse mode. Per variant, `jax.value_and_grad` under `jax.vmap`;
 a non-finite per-variant gradient is dropped (counted in `dropped_gradients`);
 the variants' gradients are combined with the objective's weights
 (d objective / d L_i), so the mean and CVaR get the exact gradient. If the
 combined gradient of a start is still not finite, that start skips the step
 (its parameters and optimiser state are kept; counted in `skipped_steps`).
-Clipping (`optax.clip_by_global_norm`) precedes the optimiser. Quantised
-encoders (`LoopConfig.quantize=True`) pass the gradient straight through
-(`jaxmpc.sensors.quantize`).
+Clipping (`optax.clip_by_global_norm`) precedes the optimiser; float64 is an
+option (`dtype`). Quantised encoders (`LoopConfig.quantize=True`) pass the
+gradient straight through (`jaxmpc.sensors.quantize`).
 
-Memory: a 500-step (1 s) robot PID rollout's gradient needs ~21 MB of XLA
-temporaries per variant in float32 without checkpointing, and ~0.2 MB with
-`jax.checkpoint` on the scan body (measured with `memory_report`; the body
-is recomputed in the backward pass). `tune` turns on `LoopConfig.checkpoint`
-when the loop config has that field.
+Divergence guard: a step that lands where more variants diverge than at the
+start's best point, or where the objective exceeds `reject_factor` (3) x its
+best, is undone: the start returns to its best point and halves its step
+scale (`rejected_steps`). Without it, Adam walks off the stability cliff that
+bounds the aggressive gains the sse prefers, and stays there (a diverged
+variant has no gradient).
+
+Memory (XLA temporaries of jit(grad(loss)) for one 500-step = 1 s robot
+position rollout, from `memory_report` / `compiled.memory_analysis()`):
+                      no checkpoint   jax.checkpoint on the scan body
+    PID, float32         11.7 MB          0.18 MB
+    PID, float64         23.2 MB          0.30 MB
+    MPC (real H_p), f32  16.2 MB          0.22 MB
+    MPC (real H_p), f64  32.2 MB          0.36 MB
+    PID, f32, 8 variants 92.9 MB          1.13 MB
+It grows linearly in steps x variants x starts without checkpointing (the
+residuals of every step are stored); with it, only the carry of every step is
+stored and the body is recomputed in the backward pass (about one extra
+forward pass). `tune` turns on `LoopConfig.checkpoint` when the loop config
+has that field.
 
 Example:
     >>> from jaxmpc import rollout as R, tuning
@@ -76,12 +98,13 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from jaxmpc import cable_robot, control, pendulum, pid, rollout as rollout_mod
+from jaxmpc import control, pid, rollout as rollout_mod
 from jaxmpc.rollout import LoopConfig, Scenario
 
 GAIN_NAMES = ("kp", "ki", "kd", "tau_f")
 TUNABLE = GAIN_NAMES + ("hp",)
 OBJECTIVES = ("mean", "cvar")
+SCHEDULES = ("constant", "cosine")
 DTYPES = ("float32", "float64")
 PENDULUM_PAYLOAD_ARM = 0.30
 """Distance from the pivot of a pendulum payload (a point mass at the rod's tip) [m]."""
@@ -159,17 +182,27 @@ class Layout:
 @dataclass(frozen=True)
 class OptimizerSpec:
     """An optax transformation by name (or a GradientTransformation), with
-    clipping by global norm first (`clip_norm` None or 0 disables it)."""
+    clipping by global norm first (`clip_norm` None or 0 disables it), and the
+    divergence guard's `reject_factor` (see `_step`; inf disables the objective
+    test, not the divergence test). `schedule` "cosine" multiplies every update
+    by 0.5 (1 + cos(pi k / steps)) at step k (for optax's optimisers, whose
+    update is proportional to the learning rate, a cosine learning-rate decay)."""
 
     name: Any = "adam"
-    learning_rate: float = 0.05
     clip_norm: float | None = 1.0
     options: tuple[tuple[str, Any], ...] = ()
+    reject_factor: float = 3.0
+    schedule: str = "constant"
 
-    def build(self) -> optax.GradientTransformation:
+    def build(self, learning_rate=1.0) -> optax.GradientTransformation:
+        """The transformation. The learning rate is injected into the optax state
+        (`optax.inject_hyperparams`), so it is data: changing it does not
+        recompile. Only `init` reads `learning_rate`; `update` reads the state."""
         if isinstance(self.name, str):
-            tx = _optax_constructor(self.name)(learning_rate=self.learning_rate,
-                                               **dict(self.options))
+            options = dict(self.options)
+            static = tuple(k for k, v in options.items() if isinstance(v, bool))
+            tx = optax.inject_hyperparams(_optax_constructor(self.name), static_args=static)(
+                learning_rate=learning_rate, **options)
         else:
             tx = self.name
         if self.clip_norm:
@@ -327,33 +360,78 @@ def _tree_all_finite(tree) -> jax.Array:
 # ------------------------------------------------------------------ jitted kernels
 
 
-@functools.partial(jax.jit, static_argnames=("setup",))
-def _init_states(setup: _Setup, thetas):
-    return jax.vmap(setup.optimizer.build().init)(thetas)
+class TrainState(NamedTuple):
+    """Per-start optimiser state (every leaf has a leading start axis under vmap).
+
+    Attributes:
+      theta: the current parameters; opt_state: the optax state.
+      best_theta, best_value: the best evaluated point and its objective.
+      best_diverged: how many variants diverged at the best point.
+      scale: step-size multiplier (halved at each rejected step).
+    """
+
+    theta: dict
+    opt_state: Any
+    best_theta: dict
+    best_value: jax.Array
+    best_diverged: jax.Array
+    scale: jax.Array
 
 
 @functools.partial(jax.jit, static_argnames=("setup",))
-def _step(setup: _Setup, thetas, opt_states, batch, base_gains, base_hp):
-    """One optimiser step for every start (leading axis of thetas)."""
+def _init_states(setup: _Setup, thetas, learning_rate) -> TrainState:
+    starts = jax.tree_util.tree_leaves(thetas)[0].shape[0]
+    dtype = jax.tree_util.tree_leaves(thetas)[0].dtype
+    tx = setup.optimizer.build(jnp.asarray(learning_rate, dtype))
+    return TrainState(thetas, jax.vmap(tx.init)(thetas), thetas,
+                      jnp.full(starts, jnp.inf, dtype), jnp.full(starts, jnp.iinfo(jnp.int32).max,
+                                                                 jnp.int32),
+                      jnp.ones(starts, dtype))
+
+
+@functools.partial(jax.jit, static_argnames=("setup",))
+def _step(setup: _Setup, state: TrainState, batch, base_gains, base_hp, progress):
+    """Evaluates every start at its current theta, then takes one step.
+
+    Per start: a point with more diverged variants than the best point, or an
+    objective above `reject_factor` x best, is rejected: the start returns to
+    its best point and its step scale halves (its optax state is kept). A
+    non-finite gradient skips the step. Otherwise the clipped optax update,
+    times the scale, is applied.
+    """
     tx = setup.optimizer.build()
+    factor = setup.optimizer.reject_factor
 
-    def one(theta, state):
+    def one(st: TrainState):
+        theta = st.theta
         value, grad, aux = objective_and_grad(setup, theta, batch, base_gains, base_hp)
-        ok = _tree_all_finite(grad) & jnp.isfinite(value)
-        grad = jax.tree_util.tree_map(lambda g: jnp.where(ok, g, 0.0), grad)
-        updates, new_state = tx.update(grad, state, theta)
-        new_theta = optax.apply_updates(theta, updates)
-        keep = lambda new, old: jax.tree_util.tree_map(  # noqa: E731
-            lambda a, b: jnp.where(ok, a, b), new, old)
-        gnorm = optax.tree.norm(grad)
-        return keep(new_theta, theta), keep(new_state, state), value, ok, gnorm, aux
+        n_div = jnp.sum(aux["diverged"]).astype(jnp.int32)
+        finite = _tree_all_finite(grad) & jnp.isfinite(value)
+        reject = (n_div > st.best_diverged) | (value > factor * st.best_value)
+        better = ~reject & (value < st.best_value)
+        pick = lambda c, a, b: jax.tree_util.tree_map(  # noqa: E731
+            lambda x, y: jnp.where(c, x, y), a, b)
+        best_theta = pick(better, theta, st.best_theta)
+        best_value = jnp.where(better, value, st.best_value)
+        best_div = jnp.where(better, n_div, st.best_diverged)
+        info = dict(value=value, diverged=n_div, dropped=jnp.sum(aux["dropped"]),
+                    skipped=~reject & ~finite, rejected=reject,
+                    grad_norm=optax.tree.norm(pick(finite, grad, jax.tree_util.tree_map(
+                        jnp.zeros_like, grad))))
+        safe = pick(finite, grad, jax.tree_util.tree_map(jnp.zeros_like, grad))
+        updates, opt_state = tx.update(safe, st.opt_state, theta)
+        mult = st.scale
+        if setup.optimizer.schedule == "cosine":
+            mult = mult * 0.5 * (1 + jnp.cos(jnp.pi * jnp.clip(progress, 0.0, 1.0)))
+        stepped = optax.apply_updates(theta, jax.tree_util.tree_map(
+            lambda u: (mult * u).astype(u.dtype), updates))
+        move = ~reject & finite
+        new_theta = pick(move, stepped, pick(reject, st.best_theta, theta))
+        new_opt = pick(move, opt_state, st.opt_state)
+        scale = jnp.where(reject, 0.5 * st.scale, st.scale)
+        return TrainState(new_theta, new_opt, best_theta, best_value, best_div, scale), info
 
-    return jax.vmap(one)(thetas, opt_states)
-
-
-@functools.partial(jax.jit, static_argnames=("setup",))
-def _values(setup: _Setup, thetas, batch, base_gains, base_hp):
-    return jax.vmap(lambda th: objective_value(setup, th, batch, base_gains, base_hp))(thetas)
+    return jax.vmap(one)(state)
 
 
 # ------------------------------------------------------------------ the API
@@ -372,13 +450,15 @@ class TuneResult(NamedTuple):
       history: (steps + 1, starts) objective of every start at every iterate.
       final_losses: (starts,) best objective of each start.
       skipped_steps: (starts,) steps skipped for a non-finite gradient.
+      rejected_steps: (starts,) steps rejected by the divergence guard (the start
+        went back to its best point and halved its step).
       dropped_gradients: per-variant gradients dropped as non-finite (total).
       diverged_evaluations: (variant, iterate) evaluations that diverged (total).
       grad_norms: (steps, starts) global gradient norm before clipping.
       times: (steps + 1,) wall time since the first step started [s] (after compile).
       compile_time: seconds of the first (compiling) step.
       setup: the static settings (cfg, layout, weights, objective, optimizer).
-      seed: the multi-start seed.
+      seed: the multi-start seed; learning_rate: the optimiser's.
     """
 
     gains: pid.PIDGains
@@ -392,6 +472,7 @@ class TuneResult(NamedTuple):
     history: np.ndarray
     final_losses: np.ndarray
     skipped_steps: np.ndarray
+    rejected_steps: np.ndarray
     dropped_gradients: int
     diverged_evaluations: int
     grad_norms: np.ndarray
@@ -399,6 +480,7 @@ class TuneResult(NamedTuple):
     compile_time: float
     setup: _Setup
     seed: int
+    learning_rate: float
 
 
 def _is_batched(sc: Scenario) -> bool:
@@ -483,6 +565,8 @@ def tune(
     learning_rate: float = 0.05,
     clip_norm: float | None = 1.0,
     optimizer_options: dict | None = None,
+    reject_factor: float = 3.0,
+    schedule: str = "constant",
     steps: int = 100,
     starts: int = 1,
     spread: float = 0.3,
@@ -508,6 +592,11 @@ def tune(
       optimizer: an optax constructor name ("adam", "sgd", "adamw", "lion", ...)
         called with learning_rate and `optimizer_options`, or a
         GradientTransformation; clip_norm: clip_by_global_norm first (None: off).
+      reject_factor: the divergence guard: a step that lands where more
+        variants diverge than at the start's best point, or where the objective
+        exceeds reject_factor x best, is undone (back to the best point, step
+        scale halved); inf keeps only the divergence test.
+      schedule: "constant" or "cosine" (the step decays to 0 at the last step).
       steps: optimiser steps; starts: starts run at once under vmap. Start 0 is
         the starting point; the others perturb its theta by N(0, spread^2)
         (log-space) drawn from PRNGKey(seed).
@@ -546,9 +635,11 @@ def tune(
                              ("learning_rate", learning_rate, learning_rate > 0)):
         if not ok:
             raise ValueError(f"{field}: got {value!r}; out of range")
-    opt = OptimizerSpec(optimizer, float(learning_rate), clip_norm,
-                        tuple(sorted((optimizer_options or {}).items())))
-    opt.build()  # fails now on bad names or options
+    if schedule not in SCHEDULES:
+        raise ValueError(f"schedule: got {schedule!r}; expected one of {SCHEDULES}")
+    opt = OptimizerSpec(optimizer, clip_norm, tuple(sorted((optimizer_options or {}).items())),
+                        float(reject_factor), schedule)
+    opt.build(learning_rate)  # fails now on bad names or options
     layout = Layout(names, bool(per_joint), cfg.n_joints)
     setup = _Setup(cfg, layout, loss, objective, opt)
 
@@ -563,41 +654,34 @@ def tune(
         noise = noise.at[0].set(0.0)
         stacked.append(leaf[None] + noise)
     thetas = jax.tree_util.tree_unflatten(treedef, stacked)
-    states = _init_states(setup, thetas)
+    state = _init_states(setup, thetas, learning_rate)
 
-    history, norms, times, skipped = [], [], [], np.zeros(starts, np.int64)
+    history, norms, times = [], [], []
+    skipped = np.zeros(starts, np.int64)
+    rejected = np.zeros(starts, np.int64)
     dropped = diverged_total = 0
-    best_loss = np.full(starts, np.inf)
-    best_theta = jax.tree_util.tree_map(np.asarray, thetas)
     t_start = time.perf_counter()
     compile_time = 0.0
     for it in range(steps + 1):
-        evaluated = thetas
-        new_thetas, new_states, values, ok, gnorm, aux = _step(setup, thetas, states, batch,
-                                                              base_gains, base_hp)
-        values = np.asarray(values, np.float64)
+        # The last call only evaluates (its update is discarded): one compiled kernel.
+        state, info = _step(setup, state, batch, base_gains, base_hp,
+                            jnp.asarray(it / max(steps, 1), fdtype))
+        values = np.asarray(info["value"], np.float64)
         if it == 0:
             compile_time = time.perf_counter() - t_start
             t_start = time.perf_counter()
         times.append(time.perf_counter() - t_start)
         history.append(values)
-        dropped += int(np.sum(np.asarray(aux["dropped"])))
-        diverged_total += int(np.sum(np.asarray(aux["diverged"])))
-        better = values < best_loss
-        if np.any(better):
-            best_loss = np.where(better, values, best_loss)
-            best_theta = jax.tree_util.tree_map(
-                lambda b, e: np.where(better.reshape((-1,) + (1,) * (b.ndim - 1)),
-                                      np.asarray(e), b), best_theta, evaluated)
+        dropped += int(np.sum(np.asarray(info["dropped"])))
+        diverged_total += int(np.sum(np.asarray(info["diverged"])))
+        if it < steps:
+            skipped += np.asarray(info["skipped"])
+            rejected += np.asarray(info["rejected"])
+            norms.append(np.asarray(info["grad_norm"], np.float64))
         if callback is not None:
             callback(it, values)
-        if it == steps:
-            break
-        ok = np.asarray(ok)
-        skipped += ~ok
-        norms.append(np.asarray(gnorm, np.float64))
-        thetas, states = new_thetas, new_states
-
+    best_loss = np.asarray(state.best_value, np.float64)
+    best_theta = jax.tree_util.tree_map(np.asarray, state.best_theta)
     history = np.stack(history)
     best = int(np.argmin(best_loss))
     theta_best = jax.tree_util.tree_map(lambda x: np.asarray(x[best]), best_theta)
@@ -629,9 +713,10 @@ def tune(
         gains=gains_np, hp=hp_round, hp_real=hp_real, hp_check=check,
         loss=float(best_loss[best]), initial_loss=float(history[0, 0]), theta=theta_best,
         start=best, history=history, final_losses=best_loss, skipped_steps=skipped,
-        dropped_gradients=dropped, diverged_evaluations=diverged_total,
+        rejected_steps=rejected, dropped_gradients=dropped, diverged_evaluations=diverged_total,
         grad_norms=np.stack(norms) if norms else np.zeros((0, starts)),
-        times=np.asarray(times), compile_time=compile_time, setup=setup, seed=seed)
+        times=np.asarray(times), compile_time=compile_time, setup=setup, seed=seed,
+        learning_rate=float(learning_rate))
 
 
 # ------------------------------------------------------------------ evaluation
@@ -690,6 +775,23 @@ def evaluate(cfg: LoopConfig, batch: Scenario, *, gains: pid.PIDGains | None = N
         gains = pid.PIDGains(*(jnp.broadcast_to(jnp.asarray(g, dtype), (cfg.n_joints,))
                                for g in gains))
     out = _evaluate(cfg, loss, batch, gains, None if hp is None else jnp.asarray(hp, dtype))
+    return {k: np.asarray(v) for k, v in out.items()}
+
+
+@functools.partial(jax.jit, static_argnames=("cfg", "weights"))
+def _evaluate_grid(cfg, weights, batch, hps):
+    return jax.vmap(lambda hp: _evaluate(cfg, weights, batch, None, hp))(hps)
+
+
+def evaluate_hp_grid(cfg: LoopConfig, batch: Scenario, hp_values, *,
+                     loss: LossWeights = LossWeights()) -> dict[str, np.ndarray]:
+    """`evaluate` at every horizon of hp_values (K,): dict of (K, N) arrays."""
+    if cfg.controller != "mpc":
+        raise ValueError("controller: the H_p grid needs controller 'mpc'")
+    cfg = with_checkpoint(cfg.replace(traces=False), False)
+    batch = as_batch(batch)
+    hps = jnp.asarray(hp_values, batch.mpc.Hp.dtype)
+    out = _evaluate_grid(cfg, loss, batch, hps)
     return {k: np.asarray(v) for k, v in out.items()}
 
 
@@ -832,7 +934,9 @@ def dump_toml(tables: dict[str, dict], header: str = "") -> str:
 
 def write_gains(path: str | Path, result: TuneResult, metadata: dict | None = None) -> Path:
     """Writes the tuned gains as TOML: a [pid] table (kp, ki, kd, tau_f, kb arrays
-    per joint), an [mpc] table (Hp) when H_p was tuned, and [metadata]."""
+    per joint, and the derivative / anti_windup modes they were tuned with), an
+    [mpc] table (Hp) when H_p was tuned, and [metadata]. `jaxmpc.sweep` specs
+    and `jaxmpc.reproduce` read it through `[pid] gains_file = "..."`."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     cfg = result.setup.cfg
@@ -842,13 +946,19 @@ def write_gains(path: str | Path, result: TuneResult, metadata: dict | None = No
                 objective=result.setup.objective.kind,
                 alpha=result.setup.objective.alpha if result.setup.objective.kind == "cvar" else None,
                 tuned=list(result.setup.layout.names), per_joint=result.setup.layout.per_joint,
-                optimizer=str(result.setup.optimizer.name), seed=result.seed,
+                optimizer=str(result.setup.optimizer.name), learning_rate=result.learning_rate,
+                schedule=result.setup.optimizer.schedule,
+                seed=result.seed,
                 steps=int(result.history.shape[0] - 1), starts=int(result.history.shape[1]),
                 initial_loss=result.initial_loss, final_loss=result.loss,
                 skipped_steps=int(np.sum(result.skipped_steps)),
+                rejected_steps=int(np.sum(result.rejected_steps)),
                 jax_version=jax.__version__)
     meta.update(metadata or {})
-    tables = {"pid": dict(kp=g.kp, ki=g.ki, kd=g.kd, tau_f=g.tau_f, kb=g.kb)}
+    # The modes travel with the gains: gains tuned for one derivative / anti-windup
+    # mode are not the optimum of another (jaxmpc.reproduce reads them back).
+    tables = {"pid": dict(kp=g.kp, ki=g.ki, kd=g.kd, tau_f=g.tau_f, kb=g.kb,
+                          derivative=cfg.derivative, anti_windup=cfg.anti_windup)}
     if result.hp is not None:
         tables["mpc"] = dict(Hp=result.hp, Hp_real=result.hp_real)
     tables["metadata"] = meta
@@ -860,7 +970,7 @@ def write_gains(path: str | Path, result: TuneResult, metadata: dict | None = No
 
 def load_gains(path: str | Path, n_joints: int | None = None):
     """Reads a tuned-gain TOML: (PIDGains of float64 numpy (n,) arrays, dict with
-    'metadata' and, when present, 'Hp').
+    'metadata' and, when present, 'Hp', 'derivative' and 'anti_windup').
 
     Raises:
       ValueError: naming the field, when [pid] is missing or a gain is not a
@@ -873,10 +983,18 @@ def load_gains(path: str | Path, n_joints: int | None = None):
         raise ValueError(f"{path.name}: not valid TOML: {e}") from None
     if "pid" not in tree or not isinstance(tree["pid"], dict):
         raise ValueError(f"{path.name}: missing table [pid]")
-    unknown = set(tree["pid"]) - set(pid.PIDGains._fields)
+    modes = {"derivative": pid.DERIVATIVE_MODES, "anti_windup": pid.ANTI_WINDUP_MODES}
+    unknown = set(tree["pid"]) - set(pid.PIDGains._fields) - set(modes)
     if unknown:
         raise ValueError(f"{path.name}: pid.{sorted(unknown)[0]}: unknown field; expected "
-                         f"{pid.PIDGains._fields}")
+                         f"{pid.PIDGains._fields + tuple(modes)}")
+    extra = {"metadata": tree.get("metadata", {})}
+    for key, allowed in modes.items():
+        if key in tree["pid"]:
+            if tree["pid"][key] not in allowed:
+                raise ValueError(f"{path.name}: pid.{key}: got {tree['pid'][key]!r}; expected "
+                                 f"one of {allowed}")
+            extra[key] = tree["pid"][key]
     values = {}
     for name in pid.PIDGains._fields:
         v = tree["pid"].get(name, 0.0 if name in ("tau_f", "kb") else None)
@@ -891,7 +1009,6 @@ def load_gains(path: str | Path, n_joints: int | None = None):
         if len(arr) not in (1, n):
             raise ValueError(f"{path.name}: pid.{name}: got {len(arr)} values; expected {n}")
         values[name] = np.broadcast_to(arr, (n,)).copy()
-    extra = {"metadata": tree.get("metadata", {})}
     if "mpc" in tree and "Hp" in tree["mpc"]:
         extra["Hp"] = float(tree["mpc"]["Hp"])
     return pid.PIDGains(**values), extra
@@ -963,6 +1080,8 @@ _SPEC = {
         "spread": _F("number", 0.3, lo=0.0, hi=10.0),
         "seed": _F("int", 0, lo=0, hi=2**31 - 1),
         "options": _F("table", {}),
+        "reject_factor": _F("number", 3.0, lo=1.0, lo_open=True),
+        "schedule": _F("str", "constant", choices=SCHEDULES),
     },
     "hp_check": {
         "range": _F("list_int2", None),
@@ -1125,35 +1244,26 @@ def validate_spec(tree: dict, source: str = "spec") -> dict:
                                  f"{opt['options'][k]!r}; expected a number or a boolean")
     except (TypeError,) as e:  # pragma: no cover
         raise ValueError(f"{where('optimizer.options')}: {e}") from None
-    if out["objective"]["kind"] == "cvar":
-        n_var = _count_variants(out["variants"])
-        if out["objective"]["alpha"] * n_var < 1 - 1e-12:
-            raise ValueError(f"{where('objective.alpha')}: got {out['objective']['alpha']!r}; "
-                             f"with {n_var} variants alpha * N must be >= 1")
     h = out["hp_check"]
     if t["controller"] != "mpc" and "hp_check" in tree:
         raise ValueError(f"{where('hp_check')}: needs tune.controller = 'mpc'")
+    hp_max = LoopConfig().hp_max
     if h["range"] is None:
-        h["range"] = [1, 64]
-    if h["range"][1] > 64:
+        h["range"] = [1, hp_max]
+    if h["range"][1] > hp_max:
         raise ValueError(f"{where('hp_check.range')}: got {h['range']!r}; hi must be <= "
-                         "LoopConfig.hp_max = 64")
+                         f"LoopConfig.hp_max = {hp_max}")
     e = out["evaluate"]
     if e["compare_mpc"] and t["controller"] != "pid":
         raise ValueError(f"{where('evaluate.compare_mpc')}: needs tune.controller = 'pid'")
-    if e["hp_range"][1] > 64:
-        raise ValueError(f"{where('evaluate.hp_range')}: got {e['hp_range']!r}; hi must be <= 64")
+    if e["hp_range"][1] > hp_max:
+        raise ValueError(f"{where('evaluate.hp_range')}: got {e['hp_range']!r}; hi must be <= "
+                         f"{hp_max}")
     hold = out["holdout"]
     for key in hold:
         if hold[key] is None:
             hold[key] = out["variants"][key] if key != "seed" else out["variants"]["seed"] + 1
     return out
-
-
-def _count_variants(v: dict) -> int:
-    pay = v["payload"]
-    n = len(pay) if isinstance(pay, list) else pay["count"]
-    return n * v["noise_seeds"]
 
 
 def load_spec(path: str | Path) -> TuneSpec:
@@ -1174,7 +1284,18 @@ def load_spec(path: str | Path) -> TuneSpec:
         raise ValueError(f"{path.name}: not valid TOML: {e}") from None
     values = validate_spec(tree, path.name)
     digest = hashlib.sha256(text.encode()).hexdigest()[:16]
-    return TuneSpec(path, values, digest)
+    spec = TuneSpec(path, values, digest)
+    cfg = _spec_cfg(spec)  # LoopConfig's own checks, before anything is compiled
+    init = values["parameters"]["initial"]
+    if init != "starting":
+        init_path = Path(init) if Path(init).is_absolute() else path.parent / init
+        if not init_path.exists():
+            raise ValueError(f"{path.name}: parameters.initial: no such file: {init_path}")
+        try:
+            load_gains(init_path, cfg.n_joints)
+        except ValueError as e:
+            raise ValueError(f"{path.name}: parameters.initial: {e}") from None
+    return spec
 
 
 def _payloads(v: dict) -> list[float]:
@@ -1303,6 +1424,7 @@ def run_tune_spec(spec_path: str | Path, out_dir: str | Path, force: bool = Fals
     result = tune(cfg, train, tunable=p["tune"], per_joint=p["per_joint"], loss=loss,
                   objective=objective, optimizer=o["name"], learning_rate=float(o["learning_rate"]),
                   clip_norm=float(o["clip_norm"]) or None, optimizer_options=o["options"],
+                  reject_factor=float(o["reject_factor"]), schedule=o["schedule"],
                   steps=o["steps"], starts=o["starts"], spread=float(o["spread"]), seed=o["seed"],
                   checkpoint=t["checkpoint"], hp_check=tuple(h["range"]),
                   hp_tie_rtol=float(h["tie_rtol"]), callback=progress)
@@ -1310,19 +1432,24 @@ def run_tune_spec(spec_path: str | Path, out_dir: str | Path, force: bool = Fals
 
     # Held-out evaluation: the starting and the tuned controller on train + held-out variants.
     both = concat_batches(train, hold)
+    n_train = len(train_rows)
     start_gains = base.pid
     before = evaluate(cfg, both, gains=start_gains, loss=loss)
     after = evaluate(cfg, both, gains=result.gains, hp=result.hp, loss=loss)
     mpc_eval = None
     e = spec["evaluate"]
     if e["compare_mpc"]:
+        # One vmapped grid over (H_p, variant): the best H_p by the objective on
+        # the tuning variants, then its metrics on every variant.
         mcfg = cfg.replace(controller="mpc")
         hps = np.arange(e["hp_range"][0], e["hp_range"][1] + 1, dtype=np.float64)
-        sweep = hp_sweep(mcfg, train, hps, loss, objective)
-        best_hp = float(hps[int(np.argmin(sweep))])
-        mpc_eval = evaluate(mcfg, both, hp=best_hp, loss=loss)
+        grid = evaluate_hp_grid(mcfg, both, hps, loss=loss)
+        sweep = np.asarray(jax.vmap(lambda l: aggregate(l, objective))(
+            jnp.asarray(grid["loss"][:, :n_train])))
+        ib = int(np.argmin(sweep))
+        best_hp = float(hps[ib])
+        mpc_eval = {k: v[ib] for k, v in grid.items()}
     rows = []
-    n_train = len(train_rows)
     for i, r in enumerate(train_rows + hold_rows):
         row = dict(set="tune" if i < n_train else "holdout", payload=r["payload"],
                    noise_seed=r["noise_seed"], torque_factor=r["torque_factor"],
@@ -1361,7 +1488,8 @@ def run_tune_spec(spec_path: str | Path, out_dir: str | Path, force: bool = Fals
         loss_curve=str(out_dir / "loss_curve.png"), table=str(out_dir / "heldout.csv"),
         initial_loss=result.initial_loss, final_loss=result.loss,
         final_losses=result.final_losses.tolist(), best_start=result.start,
-        skipped_steps=result.skipped_steps.tolist(), dropped_gradients=result.dropped_gradients,
+        skipped_steps=result.skipped_steps.tolist(),
+        rejected_steps=result.rejected_steps.tolist(), dropped_gradients=result.dropped_gradients,
         diverged_evaluations=result.diverged_evaluations,
         gains={k: np.asarray(v).tolist() for k, v in result.gains._asdict().items()},
         hp=result.hp, hp_real=result.hp_real,
@@ -1371,6 +1499,7 @@ def run_tune_spec(spec_path: str | Path, out_dir: str | Path, force: bool = Fals
         holdout_loss_start=meta["holdout_loss_start"], holdout_loss_tuned=meta["holdout_loss_tuned"],
         holdout_loss_mpc=None if mpc_eval is None else float(np.mean(mpc_eval["loss"][n_train:])),
         mpc_best_hp=None if mpc_eval is None else best_hp,
+        checkpoint=t["checkpoint"] and "checkpoint" in {f.name for f in dataclasses.fields(LoopConfig)},
         compile_s=result.compile_time, tune_s=tune_time, rows=rows)
     summary_path.write_text(json.dumps(summary, indent=1))
     if verbose:
@@ -1428,6 +1557,7 @@ __all__ = [
     "cast",
     "concat_batches",
     "evaluate",
+    "evaluate_hp_grid",
     "format_table",
     "hp_sweep",
     "initial_parameters",

@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import textwrap
 from pathlib import Path
 
 import jax
@@ -154,6 +153,15 @@ def test_tuning_reduces_loss_and_is_reproducible(spec_run):
     gains, extra = tuning.load_gains(root / "gains" / "tuned.toml", n_joints=1)
     np.testing.assert_array_equal(gains.kp, a.gains.kp)
     assert extra["metadata"]["plant"] == "pendulum" and extra["metadata"]["seed"] == 0
+    assert extra["derivative"] == "measurement" and extra["anti_windup"] == "clamp"
+    # ... and so do the paper reproduction's reader (`[pid] gains_file`) and the sweep specs'.
+    from jaxmpc import reproduce, sweep
+
+    g, modes = reproduce.load_gains_file(root / "gains" / "tuned.toml", 1)
+    np.testing.assert_array_equal(g["kp"], a.gains.kp)
+    assert modes == {"derivative": "measurement", "anti_windup": "clamp"}
+    parsed = sweep._parse_pid({"gains_file": "gains/tuned.toml"}, "pendulum", root)
+    np.testing.assert_array_equal(parsed["ki"], a.gains.ki)
     assert Path(summary["loss_curve"]).read_bytes()[:4] == b"\x89PNG"
     held = [r for r in summary["rows"] if r["set"] == "holdout"]
     assert len(held) == 1 and held[0]["payload"] == 0.025
@@ -189,6 +197,9 @@ def _bad(text: str, pattern: str, repl: str) -> str:
     ('starts = 3', 'starts = true', "optimizer.starts"),
     ('seed = 0\n"""', 'seed = 0\nfoo = 1\n"""', "optimizer.foo"),
     ('[loss]', '[losss]', "losss"),
+    ('per_joint = true', 'per_joint = true\ninitial = "missing.toml"', "parameters.initial"),
+    ('clip_norm = 1.0', 'clip_norm = 1.0\nschedule = "linear"', "optimizer.schedule"),
+    ('clip_norm = 1.0', 'clip_norm = 1.0\noptions = {beta = 0.9}', "optimizer.options.beta"),
 ])
 def test_bad_spec_field_raises_naming_it(tmp_path, pattern, repl, field):
     spec = tmp_path / "bad.toml"
@@ -229,3 +240,21 @@ def test_real_horizon_gradient_and_integer_sweep():
     assert check["agree"], check
     assert check["rounded_loss"] <= check["best_loss"] * (1 + 1e-3)
     assert result.hp == check["rounded"]
+
+
+def test_parameterisation_shared_gains_and_zero_floors():
+    gains = pid.PIDGains(jnp.asarray([1.0, 4.0]), jnp.asarray([2.0, 8.0]),
+                                jnp.zeros(2), jnp.zeros(2), jnp.zeros(2))
+    shared = tuning.Layout(("kp", "ki", "kd", "tau_f"), False, 2)
+    theta = tuning.initial_parameters(shared, gains, 1.0, 2e-3)
+    assert all(v.shape == (1,) for v in theta.values())
+    out, _ = tuning.parameters_to_controls(theta, shared, gains, 1.0)
+    np.testing.assert_allclose(out.kp, [2.0, 2.0])  # geometric mean, shared by both joints
+    np.testing.assert_allclose(out.kd, [2.0 * 2e-3] * 2)  # a zero kd starts at kp Ts
+    np.testing.assert_allclose(out.tau_f, [2e-3] * 2)  # a zero tau_f starts at Ts
+    per_joint = tuning.Layout(("kp", "hp"), True, 2)
+    theta = tuning.initial_parameters(per_joint, gains, 14.0, 2e-3)
+    out, hp = tuning.parameters_to_controls(theta, per_joint, gains, 1.0)
+    np.testing.assert_allclose(out.kp, [1.0, 4.0])
+    np.testing.assert_allclose(out.ki, [2.0, 8.0])  # untuned: the base gains
+    np.testing.assert_allclose(hp, 14.0)
