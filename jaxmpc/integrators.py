@@ -26,8 +26,9 @@ def rk4(f: Callable[[Y], Y], y: Y, h) -> Y:
     `lax.scan`, so `f` appears once in the compiled graph: for the cable robot
     this cuts compile time about fourfold.
     """
-    shifts = jnp.asarray(_STAGE_SHIFT)
-    weights = jnp.asarray(_STAGE_WEIGHT)
+    dtype = jnp.result_type(*jax.tree_util.tree_leaves(y))
+    shifts = jnp.asarray(_STAGE_SHIFT, dtype)
+    weights = jnp.asarray(_STAGE_WEIGHT, dtype)
 
     def stage(carry, coeffs):
         acc, k_prev = carry

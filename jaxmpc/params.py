@@ -77,6 +77,16 @@ def _leaf_keys(tree: dict, prefix: str = "") -> list[str]:
     return keys
 
 
+def _is_numeric(value: Any) -> bool:
+    """Real numbers, or (nested) lists / arrays of them; not bools or strings."""
+    if isinstance(value, np.ndarray):
+        return value.dtype.kind in "iuf"
+    if isinstance(value, (list, tuple)):
+        return all(_is_numeric(v) for v in value)
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(
+        value, (bool, np.bool_))
+
+
 def check_value(spec: Spec, value: Any, where: str = "") -> np.ndarray:
     """Validates one value against its spec; returns it as a float64 numpy array.
 
@@ -84,6 +94,8 @@ def check_value(spec: Spec, value: Any, where: str = "") -> np.ndarray:
       ValueError: naming `where + spec.key` and the allowed range.
     """
     name = f"{where}{spec.key}"
+    if not _is_numeric(value):
+        raise ValueError(f"{name}: got {value!r}; expected {spec.allowed()}")
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):

@@ -115,7 +115,10 @@ def _experiment_specs(n_steps: int) -> tuple[Spec, ...]:
 
 
 def _parse(tree: dict, source: str) -> tuple[PendulumParams, PendulumExperiment]:
-    steps = tree.get("experiment", {}).get("velocity_steps", [])
+    experiment = tree.get("experiment", {})
+    if not isinstance(experiment, dict):
+        raise ValueError(f"{source}: experiment: got {experiment!r}; expected a table")
+    steps = experiment.get("velocity_steps", [])
     n = len(steps) if isinstance(steps, list) else -1
     if n < 1:
         raise ValueError(f"{source}: experiment.velocity_steps: expected a non-empty list [rad/s]")

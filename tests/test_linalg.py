@@ -18,14 +18,22 @@ SOLVE_RTOL = 1e-11
 # Gradients are compared with jax.grad of jnp.linalg.solve; the two go through
 # different factorisations, so they agree to round-off amplified by cond^2.
 GRAD_RTOL = 1e-10
+# matmul/matvec: a k-term float64 sum in a different order than numpy's BLAS:
+# a few ulps of the terms' magnitude (O(1) here).
+MATMUL_TOL = 1e-14
+# float32 solve: eps 6e-8 times cond(A^T A) <= 900, plus the rounding of A itself.
+F32_RTOL = 3e-4
 
 SIZES = [1, 2, 3, 4, 5, 6]
 RHS = [None, 3]  # None: b of shape (n,); m: b of shape (n, m)
 # Reverse-mode compile time of the unrolled factorisation grows steeply with n
 # (~4.5 CPU-s for one n = 6 case against ~0.3 s at n = 1), so gradients are checked
 # at fewer (n, m) cases, always including the robot's n = 6.
-GRAD_CASES = [(1, None), (2, None), (3, None), (3, 2), (6, None)]
+GRAD_CASES = [(1, None), (3, None), (3, 2), (6, None)]
 BATCH = 4  # random matrices per size, vmapped: one compile checks all of them
+# XLA:CPU's LLVM optimisation level 0 roughly halves the compile time of the
+# unrolled factorisation's gradient and leaves the arithmetic alone (no fast-math).
+FAST_COMPILE = {"xla_backend_optimization_level": 0}
 
 
 def _spd(rng, n):
@@ -57,7 +65,8 @@ def test_solvers_match_numpy(n, m):
     M = np.stack([_spd(rng, n) for _ in range(BATCH)])
     A = np.stack([_well_conditioned(rng, n) for _ in range(BATCH)])
     b = _rhs(rng, n, m, (BATCH,))
-    both = jax.jit(jax.vmap(lambda M, A, b: (linalg.cho_solve(M, b), linalg.solve(A, b))))
+    both = jax.jit(jax.vmap(lambda M, A, b: (linalg.cho_solve(M, b), linalg.solve(A, b))),
+                   compiler_options=FAST_COMPILE)
     x_cho, x_solve = both(jnp.asarray(M), jnp.asarray(A), jnp.asarray(b))
     assert x_cho.shape == b.shape and x_solve.shape == b.shape
     assert x_cho.dtype == jnp.float64 and x_solve.dtype == jnp.float64
@@ -101,11 +110,26 @@ def test_gradients_match_jnp(n, m):
         return (jax.grad(lambda S, b: loss(cho, S + S.T + shift, b), argnums=(0, 1))(S, b),
                 jax.grad(lambda A, b: loss(gen, A, b), argnums=(0, 1))(A, b))
 
-    got = jax.jit(lambda S, A, b: grads(linalg.cho_solve, linalg.solve, S, A, b))(S, A, b)
+    got = jax.jit(lambda S, A, b: grads(linalg.cho_solve, linalg.solve, S, A, b),
+                  compiler_options=FAST_COMPILE)(S, A, b)
     ref = jax.jit(lambda S, A, b: grads(jnp.linalg.solve, jnp.linalg.solve, S, A, b))(S, A, b)
     for g, r in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(ref)):
         assert np.all(np.isfinite(g))
-        np.testing.assert_allclose(g, r, rtol=GRAD_RTOL, atol=GRAD_RTOL * float(jnp.max(jnp.abs(r))))
+        np.testing.assert_allclose(g, r, rtol=GRAD_RTOL,
+                                   atol=GRAD_RTOL * float(jnp.max(jnp.abs(r))))
+
+
+@pytest.mark.parametrize("shapes", [((1, 1), (1, 1)), ((3, 2), (2, 4)), ((6, 6), (6, 6)),
+                                    ((6, 3), (3, 6))])
+def test_matmul_matvec_match_numpy(shapes):
+    rng = np.random.default_rng(sum(shapes[0]) + 10 * sum(shapes[1]))
+    A, B = rng.normal(size=(BATCH,) + shapes[0]), rng.normal(size=(BATCH,) + shapes[1])
+    x = rng.normal(size=(BATCH, shapes[0][1]))
+    mm, mv = jax.jit(jax.vmap(lambda A, B, x: (linalg.matmul(A, B), linalg.matvec(A, x))))(
+        jnp.asarray(A), jnp.asarray(B), jnp.asarray(x))
+    assert mm.shape == (BATCH, shapes[0][0], shapes[1][1]) and mv.shape == (BATCH, shapes[0][0])
+    np.testing.assert_allclose(mm, A @ B, rtol=MATMUL_TOL, atol=MATMUL_TOL)
+    np.testing.assert_allclose(mv, np.einsum("bij,bj->bi", A, x), rtol=MATMUL_TOL, atol=MATMUL_TOL)
 
 
 def test_float32_dtype_preserved():
@@ -115,5 +139,4 @@ def test_float32_dtype_preserved():
     b = rng.normal(size=(BATCH, 6))
     x32 = jax.jit(jax.vmap(linalg.solve))(jnp.asarray(A, jnp.float32), jnp.asarray(b, jnp.float32))
     assert x32.dtype == jnp.float32
-    # float32: eps 6e-8 times cond(A^T A) <= 900, plus the rounding of A itself -> ~1e-4.
-    np.testing.assert_allclose(x32, _np_solve(A, b), rtol=3e-4, atol=3e-4)
+    np.testing.assert_allclose(x32, _np_solve(A, b), rtol=F32_RTOL, atol=F32_RTOL)

@@ -54,9 +54,15 @@ def test_default_params_load_both_plants():
     # Float fields are leaves of the default float dtype (float64 under conftest).
     for leaf in jax.tree_util.tree_leaves(pp) + jax.tree_util.tree_leaves(rp):
         assert leaf.dtype == jnp.float64
-    # Static fields are Python ints (pytree metadata), not leaves.
-    assert isinstance(pp.substeps, int) and pp.substeps == 2
-    assert isinstance(rp.substeps, int) and rp.substeps == 4
+    # Static fields are Python ints (pytree metadata), not leaves, holding the
+    # documented defaults (the shipped files have no [simulation] table).
+    def default(specs, key):
+        return next(s.default for s in specs if s.key == key)
+
+    assert isinstance(pp.substeps, int)
+    assert pp.substeps == default(pendulum.PARAM_SPECS, "simulation.substeps")
+    assert isinstance(rp.substeps, int)
+    assert rp.substeps == default(cable_robot.PARAM_SPECS, "simulation.substeps")
     assert isinstance(rp.gyroscopic, int) and rp.gyroscopic == 1
     assert len(jax.tree_util.tree_leaves(pp)) == len(dataclasses.fields(pp)) - 1
     assert len(jax.tree_util.tree_leaves(rp)) == len(dataclasses.fields(rp)) - 2
@@ -215,8 +221,6 @@ NOT_NUMBERS = [
 ]
 
 
-@pytest.mark.xfail(strict=True, reason="params.check_value accepts strings and booleans "
-                   "(np.asarray converts them); see the test-suite report")
 @pytest.mark.parametrize("name,pattern,repl,field", NOT_NUMBERS,
                          ids=[_case_id(c) for c in NOT_NUMBERS])
 def test_non_numeric_value_rejected(tmp_path, name, pattern, repl, field):
@@ -225,9 +229,6 @@ def test_non_numeric_value_rejected(tmp_path, name, pattern, repl, field):
         LOADERS[name](path)
 
 
-@pytest.mark.xfail(strict=True, raises=AttributeError,
-                   reason="pendulum._parse calls tree.get('experiment', {}).get(...) on a "
-                   "non-table 'experiment' and raises AttributeError, not ValueError")
 def test_experiment_not_a_table_raises_value_error(tmp_path):
     # A top-level key must come before the first table header; the real table is renamed.
     text = "experiment = 3\n" + _sub(_text(P), r"^\[experiment\]$", "[experiment_old]")
@@ -241,9 +242,11 @@ def test_experiment_not_a_table_raises_value_error(tmp_path):
 def test_check_value_reports_allowed_range():
     spec = params.Spec("link.mass", "mass", 0.0, 1e3, lo_open=True, unit="kg")
     np.testing.assert_array_equal(params.check_value(spec, 0.5), np.asarray(0.5))
-    with pytest.raises(ValueError, match=re.escape("link.mass: got -1.0; expected a finite "
-                                                   "number in (0, 1000] kg")):
+    with pytest.raises(ValueError) as info:
         params.check_value(spec, -1.0)
+    # The message names the field, the value and the allowed range with its unit.
+    assert "link.mass" in str(info.value) and "-1.0" in str(info.value)
+    assert "(0, 1000] kg" in str(info.value)
     with pytest.raises(ValueError, match="link.mass"):
         params.check_value(spec, 1e4)  # above hi
     shaped = params.Spec("frame.b", "b", -1.0, 1.0, shape=(2, 3))

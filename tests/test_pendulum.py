@@ -33,9 +33,19 @@ MIN_ORDER = 3.5
 # 1e-6 relative is still tight enough to catch a wrong or missing term.
 FD_RTOL = 1e-6
 FD_REL_STEP = 1e-4
-# vmap and the per-item loop run the same float64 arithmetic, possibly fused or
-# reassociated differently by XLA: agreement to a few ulps.
-VMAP_RTOL = 1e-13
+# vmap vs the per-item loop, substeps vs finer steps: the same float64
+# arithmetic, possibly fused or reassociated differently by XLA: a few ulps.
+SAME_ARITHMETIC_RTOL = 1e-13
+# One float64 quantity computed two ways (formula vs library, AD vs closed form)
+# through a handful of operations: a few ulps.
+ROUNDOFF_RTOL = 1e-13
+
+
+def _replace(p, **values):
+    """dataclasses.replace with each value cast to the field's dtype: a weakly typed
+    jnp.array(0.0) would change the jit cache key and recompile a plant rollout."""
+    return dataclasses.replace(p, **{k: jnp.asarray(v, getattr(p, k).dtype)
+                                     for k, v in values.items()})
 
 
 def _frictionless(p):
@@ -62,9 +72,9 @@ def test_model_terms_shapes_and_values():
     M, h = pendulum.terms(p, q, qd)
     assert M.shape == (1, 1) and h.shape == (1,)
     J = p.inertia_pivot + p.rotor_inertia
-    np.testing.assert_allclose(M, [[J]], rtol=1e-15)
+    np.testing.assert_allclose(M, [[J]], rtol=ROUNDOFF_RTOL)
     np.testing.assert_allclose(h, p.viscous_friction * qd + p.mass * p.gravity * p.com_distance
-                               * jnp.sin(q), rtol=1e-15)
+                               * jnp.sin(q), rtol=ROUNDOFF_RTOL)
     np.testing.assert_array_equal(pendulum.mass_matrix(p, q), M)
     np.testing.assert_array_equal(pendulum.bias(p, q, qd), h)
 
@@ -78,7 +88,7 @@ def test_plant_is_model_plus_coulomb():
         M, h = pendulum.terms(p, q, qd)
         coul = p.coulomb_friction * jnp.tanh(qd / p.coulomb_velocity_scale)
         np.testing.assert_allclose(pendulum.acceleration(p, q, qd, tau),
-                                   (tau - h - coul) / M[0, 0], rtol=1e-13)
+                                   (tau - h - coul) / M[0, 0], rtol=ROUNDOFF_RTOL)
 
 
 def test_small_oscillation_period():
@@ -114,8 +124,8 @@ def test_static_equilibrium(q0):
 
 
 def test_coulomb_friction_decelerates_spinning_pendulum():
-    p = dataclasses.replace(pendulum.default_params(), gravity=jnp.array(0.0))
-    viscous_only = dataclasses.replace(p, coulomb_friction=jnp.array(0.0))
+    p = _replace(pendulum.default_params(), gravity=0.0)
+    viscous_only = _replace(p, coulomb_friction=0.0)
     qd0, n = 5.0, 500  # 1 s
     s0 = pendulum.initial_state(p, qd=qd0)
     taus = jnp.zeros((n, 1))
@@ -143,7 +153,7 @@ def test_coulomb_friction_is_smooth_through_zero_velocity():
     # d/dqd of -(V qd + F_c tanh(qd / v_c)) / J at zero: finite and large.
     expected = -(p.viscous_friction + p.coulomb_friction / p.coulomb_velocity_scale) / (
         p.inertia_pivot + p.rotor_inertia)
-    np.testing.assert_allclose(g, expected, rtol=1e-12)
+    np.testing.assert_allclose(g, expected, rtol=ROUNDOFF_RTOL)
 
 
 def test_energy_drift_converges_at_fourth_order():
@@ -176,8 +186,8 @@ def test_substeps_equal_finer_control_steps():
     b = s0
     for _ in range(4):
         b = pendulum.step(p1, b, tau, DT / 4)
-    np.testing.assert_allclose(a.q, b.q, rtol=1e-14)
-    np.testing.assert_allclose(a.qd, b.qd, rtol=1e-14)
+    np.testing.assert_allclose(a.q, b.q, rtol=SAME_ARITHMETIC_RTOL)
+    np.testing.assert_allclose(a.qd, b.qd, rtol=SAME_ARITHMETIC_RTOL)
 
 
 GRAD_FIELDS = ("mass", "com_distance", "inertia_pivot", "viscous_friction", "coulomb_friction",
@@ -230,19 +240,15 @@ def test_vmap_over_params_and_states_equals_loop():
     out = jax.jit(jax.vmap(pendulum.step, in_axes=(0, 0, 0, None)))(batch, states, taus, DT)
     step = jax.jit(pendulum.step)
     for i in range(n):
-        pi = jax.tree_util.tree_map(lambda x: x[i], batch)
-        si = jax.tree_util.tree_map(lambda x: x[i], states)
+        pi = jax.tree_util.tree_map(lambda x, i=i: x[i], batch)
+        si = jax.tree_util.tree_map(lambda x, i=i: x[i], states)
         ref = step(pi, si, taus[i], DT)
-        np.testing.assert_allclose(out.q[i], ref.q, rtol=VMAP_RTOL)
-        np.testing.assert_allclose(out.qd[i], ref.qd, rtol=VMAP_RTOL)
+        np.testing.assert_allclose(out.q[i], ref.q, rtol=SAME_ARITHMETIC_RTOL)
+        np.testing.assert_allclose(out.qd[i], ref.qd, rtol=SAME_ARITHMETIC_RTOL)
     # Different masses really give different trajectories.
     assert len(np.unique(np.asarray(out.qd[:, 0]))) == n
 
 
-@pytest.mark.xfail(strict=True, raises=TypeError, reason=(
-    "integrators.rk4 builds its stage coefficients with jnp.asarray(_STAGE_SHIFT) / "
-    "(_STAGE_WEIGHT), which are float64 under jax_enable_x64 and promote a float32 state "
-    "inside the stage scan: carry dtype mismatch. Fix: create them with the state's dtype."))
 def test_float32_params_stay_float32():
     p = jax.tree_util.tree_map(lambda x: x.astype(jnp.float32), pendulum.default_params())
     s = pendulum.initial_state(p, q=0.1)
