@@ -42,11 +42,18 @@ up to 0.37 rad (7 mm of cable) at H_p = 40 with -50 % mass on the robot. The
 default linearises at the nominal state. `fixed_point="newton"` first solves
 G(x) = x by Newton's method with the same Jacobian (it finds the equilibrium
 whether or not the loop is stable, which plain iteration of the map does not).
-On the robot map, the two give rho equal to within 2e-5 over every variant,
-because the operating-point shift is millimetres of pose. Newton costs about
-40 % more compile and four times the run time, so it is an option for checking,
-not the default. A velocity task or a moving pendulum has no fixed point (with
-mismatch, the velocity offset drifts the position), so Newton is refused there.
+On the robot map (`sweeps/stability_robot.toml`, 4400 linearisations) the two
+give rho equal to within 4e-5 in float32, and no variant changes side of 1.
+The reason is that the operating point moves by at most a few millimetres of
+pose. In float64 Newton reaches a residual of 1e-11, and rho moves by
+8e-6 or less. In float32 Newton stalls at a residual of about 1e-3 from
+rounding. Newton costs about 50 % more compile and seven times the run time,
+so it is an option for checking, not the default. A velocity task or a moving
+pendulum has no fixed point (with mismatch, the velocity offset drifts the
+position), so Newton is refused there. The pendulum should not be linearised
+at rest at all: the plant's Coulomb friction is smoothed by tanh(qd / 0.01
+rad/s), so stiff at zero speed that the Jacobian depends on the speed built up
+within one step.
 
 Velocity tasks. A velocity loop does not regulate position: the n position
 modes are marginal, with eigenvalues at 1, up to the weak dependence of the
