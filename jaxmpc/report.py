@@ -53,7 +53,11 @@ def summary(df) -> str:
 def _axes(df) -> list[str]:
     skip = {"variant", "controller", "status", "diverged", "sse", *METRICS, "rms_error_worst",
             "max_fk_residual"}
-    return [c for c in df.columns if c not in skip and df[c].nunique() > 1]
+    from pandas.api.types import is_numeric_dtype
+
+    # String axes (e.g. reference = linear / preview) are not heatmap coordinates.
+    return [c for c in df.columns if c not in skip and df[c].nunique() > 1
+            and is_numeric_dtype(df[c])]
 
 
 def _grid_plot(df, x: str, y: str, value, title: str, path: Path, cmap: str) -> None:

@@ -38,15 +38,15 @@ Operating points.
 Fixed point. With model mismatch, the nominal start is not an exact fixed
 point: the MPC's model gravity is wrong, d settles at a non-zero value, and the
 loop settles at a steady offset. It grows with the mismatch and with P1 ~ H_p^2:
-up to 0.37 rad (7 mm of cable) at H_p = 40 with -50 % mass on the robot. The
+up to 0.33 rad (6.7 mm of cable) at H_p = 40 with -50 % mass on the robot. The
 default linearises at the nominal state. `fixed_point="newton"` first solves
 G(x) = x by Newton's method with the same Jacobian (it finds the equilibrium
 whether or not the loop is stable, which plain iteration of the map does not).
 On the robot map (`sweeps/stability_robot.toml`, 4400 linearisations) the two
-give rho equal to within 4e-5 in float32, and no variant changes side of 1.
+give rho equal to within 3.7e-5 in float32, and no variant changes side of 1.
 The reason is that the operating point moves by at most a few millimetres of
 pose. In float64 Newton reaches a residual of 1e-11, and rho moves by
-8e-6 or less. In float32 Newton stalls at a residual of about 1e-3 from
+8.1e-6 or less. In float32 Newton stalls at a residual of about 1e-3 from
 rounding. Newton costs about 50 % more compile and seven times the run time,
 so it is an option for checking, not the default. A velocity task or a moving
 pendulum has no fixed point (with mismatch, the velocity offset drifts the
@@ -65,8 +65,9 @@ same variants, with quantisation on and off. By default it runs a 2 s hold of
 the operating point, excited by 1e-6 rad of sensor noise so that an unstable
 loop departs even from an exact equilibrium. `Metrics.diverged` alone is a
 poor witness at a hold. The current limit bounds an unstable loop into a
-limit cycle at the current limit (0.005-0.07 rad on the robot), while a stable
-loop with mismatch sits at a steady offset of up to 0.37 rad, so no error bound
+limit cycle at the current limit (errors of 0.005-0.07 rad on the robot),
+while a stable loop with mismatch reaches errors of up to 0.37 rad on its way
+to its steady offset, so no error bound
 separates the two. A run is therefore observed unstable when it diverged or when
 its current sat at the limit in at least 10 % of the steps of its second
 half. Confusion tables for both witnesses are written.
@@ -85,18 +86,18 @@ from __future__ import annotations
 import dataclasses
 import os
 import time
-from concurrent.futures import ThreadPoolExecutor
 import tomllib
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from jaxmpc import cable_robot, control, pendulum, references, sensors, sweep
+from jaxmpc import cable_robot, control, pendulum, sensors, sweep
 from jaxmpc import rollout as ro
 
 FIXED_POINTS = ("nominal", "newton")
@@ -131,7 +132,8 @@ class StabilityConfig:
 
     def __post_init__(self):
         if self.fixed_point not in FIXED_POINTS:
-            raise ValueError(f"fixed_point: got {self.fixed_point!r}; expected one of {FIXED_POINTS}")
+            raise ValueError(
+                f"fixed_point: got {self.fixed_point!r}; expected one of {FIXED_POINTS}")
         if self.jacobian not in ("jacfwd", "map"):
             raise ValueError(f"jacobian: got {self.jacobian!r}; expected 'jacfwd' or 'map'")
         if self.newton_iterations < 0:
@@ -144,7 +146,8 @@ class StabilityConfig:
         if cfg.plant == "pendulum":
             return 4.0 if self.speed is None else float(self.speed)
         if self.speed not in (None, 0, 0.0):
-            raise ValueError(f"speed: got {self.speed!r}; the robot is linearised at a held pose (0)")
+            raise ValueError(
+                f"speed: got {self.speed!r}; the robot is linearised at a held pose (0)")
         return 0.0
 
     def drop_for(self, cfg: ro.LoopConfig) -> int:
@@ -262,7 +265,8 @@ class OperatingPoint(NamedTuple):
     target: control.Target
 
 
-def _pendulum_point(cfg, sc, controller, speed, phase, dtype) -> tuple[ro.LoopState, control.Target]:
+def _pendulum_point(cfg, sc, controller, speed, phase,
+                    dtype) -> tuple[ro.LoopState, control.Target]:
     p = sc.plant
     q = jnp.full((1,), phase, dtype)
     qd = jnp.full((1,), speed, dtype)
@@ -602,8 +606,8 @@ def _hold_reference(cfg: ro.LoopConfig, reference, scfg: StabilityConfig):
     """The operating point as a rollout reference."""
     if cfg.plant == "pendulum":
         speed = scfg.speed_for(cfg)
-        return dataclasses.replace(reference, velocity_steps=jnp.full((1,), speed,
-                                                                      reference.velocity_steps.dtype))
+        steps = jnp.full((1,), speed, reference.velocity_steps.dtype)
+        return dataclasses.replace(reference, velocity_steps=steps)
     return dataclasses.replace(reference, end=reference.start)
 
 
@@ -717,7 +721,10 @@ def map_axes(df) -> list[str]:
     skip = {"variant", "controller", "Hp", "rho", "rho_all", "lam_re", "lam_im", "f_osc",
             "residual", "residual0", "offset", "u_margin", "predicted_unstable", "fixed_point",
             "n_states", "quantize"}
-    return [c for c in df.columns if c not in skip and df[c].dtype != object and df[c].nunique() > 1]
+    from pandas.api.types import is_bool_dtype, is_numeric_dtype
+
+    return [c for c in df.columns if c not in skip and is_numeric_dtype(df[c])
+            and not is_bool_dtype(df[c]) and df[c].nunique() > 1]
 
 
 def plot_map(df, out_dir: str | Path, observed=None, *, vmin: float = 0.5,
@@ -837,8 +844,10 @@ def preview_table(results: str | Path, nominal: bool = True):
     if "reference" not in df.columns or "Hp" not in df.columns:
         raise ValueError(f"{results}: expected a sweep with 'reference' and 'Hp' axes")
     df = df[df["controller"] == "mpc"]
+    from pandas.api.types import is_numeric_dtype
+
     others = [a for a in report._axes(df) if a not in ("Hp", "reference")
-              and df[a].dtype != object]
+              and is_numeric_dtype(df[a])]
     ok = df[df["status"] != "diverged"]
     cols = [m for m, _ in PREVIEW_METRICS if m in df.columns]
     keys = ["reference", "Hp"]
@@ -917,7 +926,8 @@ def map_summary(df) -> str:
     lines = []
     for ctrl, g in df.groupby("controller", sort=True):
         lines.append(f"{ctrl}: {len(g)} variants, rho in [{g['rho'].min():.4f}, "
-                     f"{g['rho'].max():.4f}], predicted unstable: {int(g['predicted_unstable'].sum())}")
+                     f"{g['rho'].max():.4f}], predicted unstable: "
+                     f"{int(g['predicted_unstable'].sum())}")
         if "Hp" in g.columns and ctrl == "mpc":
             by = g.groupby("Hp")["rho"].agg(["min", "max"])
             unstable = by.index[by["max"] > 1].to_numpy()
@@ -932,7 +942,8 @@ def add_stability_arguments(parser):
     parser.add_argument("--out", default="results",
                         help="parent folder (default: results/); files go to OUT/<name>_stability")
     parser.add_argument("--fixed-point", choices=FIXED_POINTS, default=None,
-                        help="linearise at the nominal point (default) or at the Newton fixed point")
+                        help="linearise at the nominal point (default) or at the Newton "
+                             "fixed point")
     parser.add_argument("--speed", type=float, default=None,
                         help="pendulum operating speed [rad/s] (default 4)")
     parser.add_argument("--validate", choices=("none", "hold", "trajectory"), default=None,
@@ -954,6 +965,8 @@ def main_stability(args) -> int:
     stability.parquet (+ .csv), stability_map_<axis>.png and summary.json,
     and with --validate: validation.parquet, agreement.csv / agreement.md."""
     import json
+
+    import pandas as pd
 
     if args.x64:
         jax.config.update("jax_enable_x64", True)
@@ -1001,7 +1014,7 @@ def main_stability(args) -> int:
         merged = observed.merge(df[key + ["rho", "predicted_unstable"]], on=key)
         tables = [agreement_table(merged, "unstable_observed"),
                   agreement_table(merged, "diverged")]
-        agree = __import__("pandas").concat(tables, ignore_index=True)
+        agree = pd.concat(tables, ignore_index=True)
         agree.to_csv(out / "agreement.csv", index=False)
         text = _markdown(agree)
         (out / "agreement.md").write_text(text + "\n")

@@ -12,6 +12,7 @@ H_p = 1, 3, 14, 50) and `test_preview_reduces_to_closed_forms_on_linear_referenc
 reference="preview" is checked against "linear" on a linear reference.
 """
 
+import argparse
 import dataclasses
 import os
 from functools import partial
@@ -19,6 +20,7 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pandas as pd
 import pytest
 
 from jaxmpc import cable_robot, control, sensors, sweep
@@ -40,7 +42,8 @@ PEND_VEL = ro.LoopConfig(plant="pendulum", task="velocity", controller="mpc", qu
 
 def _pendulum(cfg, Hp=4.0, inertia_error=0.0, mass_error=0.0):
     sc = ro.default_scenario(cfg, Hp=Hp)
-    model = dataclasses.replace(sc.model, inertia_pivot=sc.model.inertia_pivot * (1 + inertia_error),
+    model = dataclasses.replace(sc.model,
+                                inertia_pivot=sc.model.inertia_pivot * (1 + inertia_error),
                                 mass=sc.model.mass * (1 + mass_error))
     return sc._replace(model=model)
 
@@ -189,8 +192,6 @@ def test_cli_writes_the_map_and_table(tmp_path):
         '[sweep]\nname = "pend"\nplant = "pendulum"\ntask = "velocity"\nduration = 1.0\n'
         'controllers = ["mpc", "pid"]\n[grid]\nHp = [1, 2, 4]\n'
         '"model.inertia_pivot" = [0.0, 1.0]\n[stability]\nspeed = 3.0\n')
-    import argparse
-
     args = st.add_stability_arguments(argparse.ArgumentParser()).parse_args(
         [str(spec_path), "--out", str(tmp_path / "out")])
     assert st.main_stability(args) == 0
@@ -198,7 +199,7 @@ def test_cli_writes_the_map_and_table(tmp_path):
     for name in ("stability.parquet", "stability.csv", "summary.json",
                  "stability_map_model_inertia_pivot.png"):
         assert (out / name).exists(), name
-    df = __import__("pandas").read_parquet(out / "stability.parquet")
+    df = pd.read_parquet(out / "stability.parquet")
     assert len(df) == 12 and set(df["controller"]) == {"mpc", "pid"}
     # the PID has no model: its map is flat across the model's inertia error
     assert df[df["controller"] == "pid"]["rho"].nunique() == 1
