@@ -78,7 +78,7 @@ def main(argv=None):
     batch, _ = tuning.make_variants(cfg, payloads=[0.0, 0.1, 0.2, 0.3], base=base)
     names = ("kp", "ki", "kd")
     layout = tuning.Layout(names, True, cfg.n_joints)
-    setup = tuning._Setup(tuning.with_checkpoint(cfg), layout, tuning.LossWeights(),
+    setup = tuning.Setup(cfg.replace(checkpoint=True), layout, tuning.LossWeights(),
                           tuning.Objective(), tuning.OptimizerSpec())
     theta0 = tuning.initial_parameters(layout, base.pid, 1.0, cfg.Ts)
     x0, unravel = jax.flatten_util.ravel_pytree(theta0)

@@ -1,28 +1,42 @@
-"""Command line: `jaxmpc sweep | report | reproduce | tune | stability | export-mjcf`."""
+"""Command line: `jaxmpc sweep | report | tune | stability | reproduce | export-mjcf`.
+
+Every subcommand validates its inputs completely before anything compiles. Every
+error reaches one handler (`main`): one line on stderr, "jaxmpc: error: ...", and
+exit status 2.
+"""
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
 import sys
-from pathlib import Path
 
 
 def _sweep(args) -> int:
     from jaxmpc import report, sweep
+    from jaxmpc.io.results import output_dir
 
     specs = [sweep.load_spec(s) for s in args.spec]  # validate all before running any
     if args.chunk_size is not None:
         if args.chunk_size < 1:
             raise ValueError(f"--chunk-size: got {args.chunk_size}; expected an integer >= 1")
         specs = [dataclasses.replace(s, chunk_size=args.chunk_size) for s in specs]
-    for spec, path in zip(specs, args.spec):
-        out = Path(args.out) / spec.name if args.out else Path("results") / spec.name
-        print(f"== {path}: {spec.n_variants} variants x {len(spec.controllers)} controllers -> {out}")
+    outs = [output_dir(args.out, s.name) for s in specs]
+    for spec in specs:
+        sweep.check_size(spec)
+    for spec, path, out in zip(specs, args.spec, outs):
+        size = sweep.projected_size(spec)
+        print(f"== {path}: {spec.n_variants:,} variants x {len(spec.controllers)} controllers = "
+              f"{size['rows']:,} rows (~{size['bytes'] / 2**20:.3g} MiB of results) -> {out}")
+        print(f"   gains: {sweep.describe_gains(spec)}")
         result = sweep.run_sweep(spec, out, resume=args.resume, force=args.force,
                                  progress=not args.quiet)
         print(f"   {result.rows} rows in {result.seconds:.1f} s "
               f"({result.variant_steps_per_s:.3g} variant-steps/s, compile included)")
+        if spec.stream:
+            print("   [sweep] stream = true: no in-memory report; read results.parquet by "
+                  "row groups")
+            continue
         text, pngs = report.report(out)
         print(text)
         for p in pngs:
@@ -49,14 +63,19 @@ def _export(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="jaxmpc", description=__doc__)
+    from jaxmpc import reproduce, stability, tuning
+
+    parser = argparse.ArgumentParser(prog="jaxmpc", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("sweep", help="run vmapped sweeps from TOML specs, then report")
     p.add_argument("spec", nargs="+", help="sweep spec(s), e.g. sweeps/demo_pendulum.toml")
-    p.add_argument("--out", help="parent folder of the results (default: results/)")
-    p.add_argument("--resume", action="store_true", help="continue an interrupted sweep")
-    p.add_argument("--force", action="store_true", help="overwrite an existing output")
+    p.add_argument("--out", default="results",
+                   help="parent folder of the results; each spec writes OUT/<its name>")
+    p.add_argument("--resume", action="store_true",
+                   help="continue an interrupted sweep (verifies and recomputes chunks)")
+    p.add_argument("--force", action="store_true",
+                   help="replace an existing results folder (only one jaxmpc wrote)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--chunk-size", type=int, help="variants per compiled call (overrides the spec)")
     p.set_defaults(func=_sweep)
@@ -66,32 +85,36 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="plot folder (default: RESULTS/plots)")
     p.set_defaults(func=_report)
 
-    p = sub.add_parser("export-mjcf", help="write the MuJoCo models of both plants")
-    p.add_argument("--out", default="mjcf")
-    p.set_defaults(func=_export)
+    p = sub.add_parser("tune", help="autotuning from a TOML spec")
+    tuning.add_tune_arguments(p)
+    p.set_defaults(func=tuning.main_tune)
 
-    from jaxmpc import reproduce, stability, tuning
+    p = sub.add_parser("stability", help="spectral-radius map of the linearised closed loop")
+    stability.add_stability_arguments(p)
+    p.set_defaults(func=stability.main_stability)
 
     p = sub.add_parser("reproduce", help="the paper's experiments: figures and table")
     reproduce.add_reproduce_arguments(p)
     p.set_defaults(func=reproduce.main_reproduce)
-    p = sub.add_parser("tune", help="gradient autotuning from a TOML spec")
-    tuning.add_tune_arguments(p)
-    p.set_defaults(func=tuning.main_tune)
-    p = sub.add_parser("stability", help="spectral-radius map of the linearised closed loop")
-    stability.add_stability_arguments(p)
-    p.set_defaults(func=stability.main_stability)
+
+    p = sub.add_parser("export-mjcf", help="write the MuJoCo models of both plants")
+    p.add_argument("--out", default="mjcf")
+    p.set_defaults(func=_export)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Runs one subcommand; returns the exit status (2 for any input or output error)."""
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (ValueError, FileExistsError, FileNotFoundError) as e:
+    except (ValueError, OSError) as e:  # SpecError and OutputError are ValueErrors
         print(f"jaxmpc: error: {e}", file=sys.stderr)
         return 2
 
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+__all__ = ["build_parser", "main"]

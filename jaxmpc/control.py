@@ -19,7 +19,8 @@ from typing import Any, Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxmpc import linalg, mpc, pid
+from jaxmpc import mpc, pid
+from jaxmpc.core import linalg
 
 TASKS = ("velocity", "position")
 DISTURBANCE_MODES = ("prediction", "parallel")

@@ -1,236 +1,26 @@
-"""Direct-drive pendulum: parameters, joint-space model and simulated plant.
+"""The direct-drive pendulum (public name): the plant and model maths of
+`jaxmpc.plants.pendulum`, and its parameter files (`from_toml`, `default_params`)."""
 
-Conventions: one joint, q = 0 hangs straight down, q grows counter-clockwise;
-a positive motor torque accelerates q positively. Joint vectors have shape
-(1,) so that the controllers treat the pendulum and the robot alike.
-
-Model (what the controller believes, paper eq. (5) with h = 0):
-    M = I_pivot + I_rotor                        (1, 1)  [kg m^2]
-    h_N = V qd + m g l_c sin(q)                  (1,)    [N m]
-
-Plant (the truth) adds the Coulomb friction the model leaves out,
-smoothed so that gradients exist:
-    M qdd = tau - V qd - m g l_c sin(q) - F_c tanh(qd / v_c)
-with v_c = `coulomb_velocity_scale` (default 1e-2 rad/s: below 1 % of the
-smallest reference speed, so the friction is within 1 % of its full value
-above 0.03 rad/s).
-It is integrated with classical RK4 over `substeps` equal substeps of dt.
-
-Example:
-    >>> p = default_params()
-    >>> s = initial_state(p, q=0.1)
-    >>> s = step(p, s, jnp.zeros(1), 2e-3)
-"""
-
-from __future__ import annotations
-
-from pathlib import Path
-from typing import NamedTuple
-
-import jax
-import jax.numpy as jnp
-
-from jaxmpc import integrators
-from jaxmpc.params import Spec, build, packaged_toml, parse, pytree_dataclass, read_toml
-
-_STATIC = ("substeps",)
+from jaxmpc.io.params import default_plant_file, load_plant_file
+from jaxmpc.plants.pendulum import *  # noqa: F401,F403 - the public face of the plant
+from jaxmpc.plants.pendulum import PendulumExperiment, PendulumParams
 
 
-@pytree_dataclass(static=_STATIC)
-class PendulumParams:
-    """Pendulum parameters (SI units); float fields are pytree leaves.
-
-    Attributes:
-      gravity: [m/s^2].
-      mass: link mass m [kg].
-      com_distance: pivot to centre of mass l_c [m].
-      inertia_pivot: link inertia about the pivot [kg m^2].
-      rotor_inertia: motor rotor inertia [kg m^2].
-      torque_constant: K_tau [N m / A].
-      current_limit: |u| bound [A].
-      viscous_friction: V [N m s / rad].
-      coulomb_friction: F_c [N m], plant only.
-      coulomb_velocity_scale: v_c of the tanh smoothing [rad/s], plant only.
-      encoder_counts_per_rev: encoder resolution [counts/rev].
-      servo_rate_hz: control rate [Hz].
-      substeps: RK4 substeps per plant step (static).
-    """
-
-    gravity: jax.Array
-    mass: jax.Array
-    com_distance: jax.Array
-    inertia_pivot: jax.Array
-    rotor_inertia: jax.Array
-    torque_constant: jax.Array
-    current_limit: jax.Array
-    viscous_friction: jax.Array
-    coulomb_friction: jax.Array
-    coulomb_velocity_scale: jax.Array
-    encoder_counts_per_rev: jax.Array
-    servo_rate_hz: jax.Array
-    substeps: int = 2
-
-
-@pytree_dataclass()
-class PendulumExperiment:
-    """The paper's Fig. 2 experiment: piecewise-constant velocity steps.
-
-    Attributes:
-      horizon_velocity: H_p for velocity MPC.
-      velocity_steps: (k,) reference speeds [rad/s].
-      step_duration: seconds per step [s].
-    """
-
-    horizon_velocity: jax.Array
-    velocity_steps: jax.Array
-    step_duration: jax.Array
-
-
-PARAM_SPECS = (
-    Spec("gravity", "gravity", 0.0, 100.0, unit="m/s^2"),
-    Spec("servo_rate_hz", "servo_rate_hz", 0.0, 1e5, lo_open=True, unit="Hz"),
-    Spec("link.mass", "mass", 0.0, 1e3, lo_open=True, unit="kg"),
-    Spec("link.com_distance", "com_distance", 0.0, 10.0, unit="m"),
-    Spec("link.inertia_pivot", "inertia_pivot", 0.0, 1e3, lo_open=True, unit="kg m^2"),
-    Spec("motor.rotor_inertia", "rotor_inertia", 0.0, 1e3, unit="kg m^2"),
-    Spec("motor.torque_constant", "torque_constant", 0.0, 1e3, lo_open=True, unit="N m/A"),
-    Spec("motor.current_limit", "current_limit", 0.0, 1e4, lo_open=True, unit="A"),
-    Spec("motor.viscous_friction", "viscous_friction", 0.0, 1e3, unit="N m s/rad"),
-    Spec("motor.coulomb_friction", "coulomb_friction", 0.0, 1e3, unit="N m"),
-    Spec("motor.coulomb_velocity_scale", "coulomb_velocity_scale", 0.0, 10.0,
-         lo_open=True, default=1e-2, unit="rad/s"),
-    Spec("motor.encoder_counts_per_rev", "encoder_counts_per_rev", 1.0, 2.0**32,
-         integer=True, unit="counts/rev"),
-    Spec("simulation.substeps", "substeps", 1, 1000, integer=True, default=2),
-)
-
-
-def _experiment_specs(n_steps: int) -> tuple[Spec, ...]:
-    return (
-        Spec("experiment.horizon_velocity", "horizon_velocity", 1, 10_000, integer=True),
-        Spec("experiment.velocity_steps", "velocity_steps", -1e4, 1e4, shape=(n_steps,),
-             unit="rad/s"),
-        Spec("experiment.step_duration", "step_duration", 0.0, 1e4, lo_open=True, unit="s"),
-    )
-
-
-def _parse(tree: dict, source: str) -> tuple[PendulumParams, PendulumExperiment]:
-    experiment = tree.get("experiment", {})
-    if not isinstance(experiment, dict):
-        raise ValueError(f"{source}: experiment: got {experiment!r}; expected a table")
-    steps = experiment.get("velocity_steps", [])
-    n = len(steps) if isinstance(steps, list) else -1
-    if n < 1:
-        raise ValueError(f"{source}: experiment.velocity_steps: expected a non-empty list [rad/s]")
-    vals = parse(tree, PARAM_SPECS + _experiment_specs(n), source)
-    p_vals = {s.attr: vals[s.attr] for s in PARAM_SPECS}
-    if p_vals["inertia_pivot"] < p_vals["mass"] * p_vals["com_distance"] ** 2:
-        raise ValueError(
-            f"{source}: link.inertia_pivot: got {float(p_vals['inertia_pivot']):g}; expected at "
-            f"least mass * com_distance^2 = {float(p_vals['mass'] * p_vals['com_distance']**2):g} "
-            "kg m^2 (parallel-axis theorem)"
-        )
-    e_vals = {s.attr: vals[s.attr] for s in _experiment_specs(n)}
-    return build(PendulumParams, p_vals, _STATIC), build(PendulumExperiment, e_vals)
-
-
-def from_toml(path: str | Path) -> PendulumParams:
-    """Loads and validates a pendulum parameter file (see `data/pendulum.toml`).
+def from_toml(path) -> PendulumParams:
+    """Loads and validates a pendulum parameter file (see `jaxmpc/data/pendulum.toml`).
 
     Raises:
-      ValueError: naming the first missing, unknown, non-finite or out-of-range field.
+      ValueError: naming the file and the first missing, unknown, non-finite or
+        out-of-range field.
     """
-    return _parse(*read_toml(path))[0]
-
-
-def experiment_from_toml(path: str | Path) -> PendulumExperiment:
-    """Loads the `[experiment]` table of a validated pendulum file."""
-    return _parse(*read_toml(path))[1]
+    return load_plant_file("pendulum", path)[0]
 
 
 def default_params() -> PendulumParams:
     """The shipped default pendulum (`jaxmpc/data/pendulum.toml`)."""
-    return _parse(*packaged_toml("pendulum.toml"))[0]
+    return default_plant_file("pendulum")[0]
 
 
 def default_experiment() -> PendulumExperiment:
     """The shipped Fig. 2 velocity-step experiment."""
-    return _parse(*packaged_toml("pendulum.toml"))[1]
-
-
-class PendulumState(NamedTuple):
-    """Plant state.
-
-    Attributes:
-      q: (1,) joint angle [rad], 0 hanging down.
-      qd: (1,) joint velocity [rad/s].
-    """
-
-    q: jax.Array
-    qd: jax.Array
-
-
-def total_inertia(p: PendulumParams) -> jax.Array:
-    """Link plus rotor inertia about the joint axis [kg m^2] (scalar)."""
-    return p.inertia_pivot + p.rotor_inertia
-
-
-def gravity_torque(p: PendulumParams, q: jax.Array) -> jax.Array:
-    """g(q) = m g l_c sin(q) [N m], same shape as q."""
-    return p.mass * p.gravity * p.com_distance * jnp.sin(q)
-
-
-def mass_matrix(p: PendulumParams, q: jax.Array) -> jax.Array:
-    """Model inertia M(q): (1, 1) [kg m^2] (constant for the pendulum)."""
-    del q
-    return jnp.reshape(total_inertia(p), (1, 1))
-
-
-def bias(p: PendulumParams, q: jax.Array, qd: jax.Array) -> jax.Array:
-    """Model bias h_N = h + V qd + g(q): (1,) [N m] (h = 0 for one joint)."""
-    return p.viscous_friction * qd + gravity_torque(p, q)
-
-
-def terms(p: PendulumParams, q: jax.Array, qd: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """The model contract: (M (1, 1) [kg m^2], h_N (1,) [N m])."""
-    return mass_matrix(p, q), bias(p, q, qd)
-
-
-def initial_state(p: PendulumParams, q=0.0, qd=0.0) -> PendulumState:
-    """A state with angle q [rad] and velocity qd [rad/s] (scalars or (1,))."""
-    dtype = jnp.result_type(p.mass)
-    return PendulumState(
-        jnp.reshape(jnp.asarray(q, dtype), (1,)), jnp.reshape(jnp.asarray(qd, dtype), (1,))
-    )
-
-
-def acceleration(p: PendulumParams, q, qd, torque) -> jax.Array:
-    """Plant joint acceleration [rad/s^2], including smoothed Coulomb friction."""
-    friction = p.coulomb_friction * jnp.tanh(qd / p.coulomb_velocity_scale)
-    return (torque - bias(p, q, qd) - friction) / total_inertia(p)
-
-
-def step(p: PendulumParams, state: PendulumState, torque: jax.Array, dt) -> PendulumState:
-    """Advances the plant by dt [s] under a constant motor torque (1,) [N m]."""
-    torque = jnp.reshape(torque, (1,))
-    h = dt / p.substeps
-
-    def f(s: PendulumState) -> PendulumState:
-        return PendulumState(s.qd, acceleration(p, s.q, s.qd, torque))
-
-    for _ in range(p.substeps):
-        state = integrators.rk4(f, state, h)
-    return state
-
-
-def joints(p: PendulumParams, state: PendulumState) -> tuple[jax.Array, jax.Array]:
-    """(q (1,) [rad], qd (1,) [rad/s]): what the encoder measures, before quantisation."""
-    del p
-    return state.q, state.qd
-
-
-def energy(p: PendulumParams, state: PendulumState) -> jax.Array:
-    """Kinetic plus potential energy [J] (zero potential at the pivot height)."""
-    kinetic = 0.5 * total_inertia(p) * state.qd[0] ** 2
-    potential = -p.mass * p.gravity * p.com_distance * jnp.cos(state.q[0])
-    return kinetic + potential
+    return default_plant_file("pendulum")[1]

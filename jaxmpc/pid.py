@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxmpc.params import is_concrete
+from jaxmpc.core.pytree import is_concrete
 
 DERIVATIVE_MODES = ("error", "measurement")
 ANTI_WINDUP_MODES = ("clamp", "back_calculation", "none")

@@ -14,7 +14,7 @@ future r(k+1..k+H).
 
 Timing (paper-notes item 9): a PID at step k compares the measurement with
 theta_ref(t_k); the MPC laws are fed r = theta_ref(t_{k+1}) and
-dr = theta_ref(t_{k+1}) - theta_ref(t_k). `laws_reference` builds those.
+dr = theta_ref(t_{k+1}) - theta_ref(t_k) (`jaxmpc.rollout.target_at`).
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxmpc import cable_robot
+from jaxmpc.plants import cable_robot
 
 
 class JointReference(NamedTuple):
@@ -88,11 +88,3 @@ def robot_joint_reference(
 
     theta, theta_dot = jax.vmap(joint)(pos, vel)
     return JointReference(theta, theta_dot)
-
-
-def laws_reference(ref: JointReference, k) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """What the MPC laws are fed at step k (paper-notes item 9):
-    (r_pos = theta_ref(t_{k+1}), dr = theta_ref(t_{k+1}) - theta_ref(t_k),
-    r_vel = theta_dot_ref(t_{k+1})), each (n,). `ref` must extend one sample past k."""
-    nxt = ref.pos[k + 1]
-    return nxt, nxt - ref.pos[k], ref.vel[k + 1]

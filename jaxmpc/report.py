@@ -1,22 +1,19 @@
-"""Summaries and plots of a sweep's results table (`jaxmpc report RESULTS`).
+"""`jaxmpc report RESULTS`: the summary table and plots of a sweep's results folder.
 
-Plots (PNG, matplotlib Agg):
-  * heatmap_<axis>.png: mean RMS tracking error of the MPC over H_p x each
-    other grid axis (diverged variants excluded, shown hatched/blank);
-  * stability_<axis>.png: the fraction of diverged variants over the same grid;
-  * mpc_vs_pid_payload.png: both controllers' RMS error across payload mass;
-  * smoothness.png: RMS du against RMS error, per controller (the trade-off).
-Diverged variants never enter a mean: they are counted separately.
+The table gives, per controller, the status counts and the medians of the metrics
+over the variants whose status is "ok": a diverged, slack-cable or FK-failed variant
+is counted, never averaged in. The figures are `jaxmpc.plots.sweep`'s. Both say
+which gains each controller ran with (from the folder's meta.json).
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 
-METRICS = ("rms_error", "max_error", "overshoot", "settling_time", "rms_current", "rms_du",
-           "min_tension")
+from jaxmpc.plots.sweep import METRICS, plots
 
 
 def load(results: str | Path):
@@ -31,125 +28,42 @@ def load(results: str | Path):
     return pd.read_parquet(path)
 
 
-def summary(df) -> str:
+def gains_used(folder: str | Path) -> str:
+    """Which gains the controllers of a results folder ran with ('' if unknown)."""
+    try:
+        return json.loads((Path(folder) / "meta.json").read_text()).get("gains", "")
+    except (OSError, ValueError):
+        return ""
+
+
+def summary(df, gains: str = "") -> str:
     """A text table: per controller, the status counts and the medians of the
-    metrics over the variants that did not diverge."""
+    metrics over the variants whose status is ok."""
     lines = []
     header = f"{'controller':<10} {'variants':>8} {'ok':>7} {'diverged':>8} {'slack':>6} {'fk_fail':>7}"
     header += "".join(f" {m:>13}" for m in METRICS)
     lines.append(header)
     for ctrl, g in df.groupby("controller", sort=True):
         counts = g["status"].value_counts()
-        good = g[g["status"] != "diverged"]
+        good = g[g["status"] == "ok"]
         row = (f"{ctrl:<10} {len(g):>8} {counts.get('ok', 0):>7} {counts.get('diverged', 0):>8} "
                f"{counts.get('slack_cable', 0):>6} {counts.get('fk_not_converged', 0):>7}")
         row += "".join(f" {np.median(good[m]) if len(good) else float('nan'):>13.4g}"
                        for m in METRICS)
         lines.append(row)
-    lines.append("(medians over variants that did not diverge; errors in rad or rad/s by task)")
+    lines.append("(medians over variants with status ok: flagged variants are counted, not "
+                 "averaged in; errors in rad or rad/s by task)")
+    if gains:
+        lines.append(f"gains: {gains}")
     return "\n".join(lines)
-
-
-def _axes(df) -> list[str]:
-    skip = {"variant", "controller", "status", "diverged", "sse", *METRICS, "rms_error_worst",
-            "max_fk_residual"}
-    from pandas.api.types import is_numeric_dtype
-
-    # String axes (e.g. reference = linear / preview) are not heatmap coordinates.
-    return [c for c in df.columns if c not in skip and df[c].nunique() > 1
-            and is_numeric_dtype(df[c])]
-
-
-def _grid_plot(df, x: str, y: str, value, title: str, path: Path, cmap: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    xs, ys = np.sort(df[x].unique()), np.sort(df[y].unique())
-    Z = np.full((len(ys), len(xs)), np.nan)
-    for (xv, yv), g in df.groupby([x, y]):
-        Z[np.searchsorted(ys, yv), np.searchsorted(xs, xv)] = value(g)
-    fig, ax = plt.subplots(figsize=(6, 4.2))
-    im = ax.imshow(Z, origin="lower", aspect="auto", cmap=cmap,
-                   extent=(-0.5, len(xs) - 0.5, -0.5, len(ys) - 0.5))
-    ax.set_xticks(range(len(xs)), [f"{v:g}" for v in xs], rotation=45)
-    ax.set_yticks(range(len(ys)), [f"{v:g}" for v in ys])
-    ax.set_xlabel(x)
-    ax.set_ylabel(y)
-    ax.set_title(title)
-    fig.colorbar(im, ax=ax)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def plots(df, out_dir: str | Path) -> list[Path]:
-    """Writes the report's PNGs into `out_dir`; returns their paths."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    written = []
-    axes = _axes(df)
-    mpc = df[df["controller"] == "mpc"]
-    if "Hp" in axes and len(mpc):
-        others = [a for a in axes if a != "Hp" and df[a].nunique() <= 40] or []
-        for other in others:
-            def mean_ok(g):
-                ok = g[g["status"] != "diverged"]
-                return np.log10(ok["rms_error"].mean()) if len(ok) else np.nan
-
-            p = out / f"heatmap_{other}.png"
-            _grid_plot(mpc, "Hp", other, mean_ok, "MPC: log10 mean RMS error (diverged excluded)",
-                       p, "viridis")
-            written.append(p)
-            p = out / f"stability_{other}.png"
-            _grid_plot(mpc, "Hp", other, lambda g: g["diverged"].mean(),
-                       "MPC: fraction diverged", p, "magma")
-            written.append(p)
-    if "payload.mass" in df.columns:
-        fig, ax = plt.subplots(figsize=(6, 4))
-        for ctrl, g in df.groupby("controller"):
-            ok = g[g["status"] != "diverged"]
-            bins = np.unique(np.quantile(g["payload.mass"], np.linspace(0, 1, 11)))
-            idx = np.digitize(ok["payload.mass"], bins[1:-1])
-            centers = [ok["payload.mass"][idx == i].mean() for i in range(len(bins) - 1)]
-            means = [ok["rms_error"][idx == i].mean() for i in range(len(bins) - 1)]
-            ax.plot(centers, means, "o-", label=ctrl)
-        ax.set_xlabel("payload mass [kg]")
-        ax.set_ylabel("mean RMS error (not diverged)")
-        ax.set_yscale("log")
-        ax.legend()
-        ax.set_title("MPC against PID across payload")
-        fig.tight_layout()
-        p = out / "mpc_vs_pid_payload.png"
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        written.append(p)
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for ctrl, g in df.groupby("controller"):
-        ok = g[g["status"] != "diverged"]
-        ax.scatter(ok["rms_error"], ok["rms_du"], s=4, alpha=0.5, label=ctrl)
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("RMS tracking error")
-    ax.set_ylabel("RMS du [A]")
-    ax.set_title("Control smoothness against tracking")
-    ax.legend()
-    fig.tight_layout()
-    p = out / "smoothness.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    written.append(p)
-    return written
 
 
 def report(results: str | Path, out_dir: str | Path | None = None) -> tuple[str, list[Path]]:
     """Summary text and plots for a results folder (plots go beside the table)."""
     df = load(results)
     base = Path(results) if Path(results).is_dir() else Path(results).parent
-    return summary(df), plots(df, out_dir or base / "plots")
+    gains = gains_used(base)
+    return summary(df, gains), plots(df, out_dir or base / "plots", gains)
+
+
+__all__ = ["gains_used", "load", "report", "summary"]

@@ -25,10 +25,13 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxmpc import cable_robot, control, pendulum, pid, references, sensors
+from jaxmpc import control, pid, references, sensors
+from jaxmpc.core.pytree import all_finite
+from jaxmpc.plants import registry
+from jaxmpc.plants.base import Plant
 
-PLANTS = ("pendulum", "cable_robot")
-BACKENDS = ("jax", "mjx")
+PLANTS = registry.PLANTS
+BACKENDS = registry.BACKENDS
 CONTROLLERS = ("mpc", "pid")
 
 
@@ -116,8 +119,13 @@ class LoopConfig:
         return int(round(self.duration / self.Ts))
 
     @property
+    def kind(self) -> registry.PlantKind:
+        """The plant's registry entry."""
+        return registry.get(self.plant)
+
+    @property
     def n_joints(self) -> int:
-        return 1 if self.plant == "pendulum" else cable_robot.N_CABLES
+        return self.kind.n_joints
 
     def replace(self, **changes) -> "LoopConfig":
         return dataclasses.replace(self, **changes)
@@ -195,60 +203,27 @@ class Metrics(NamedTuple):
     traces: Traces | None = None
 
 
-# ------------------------------------------------------------------ plants
-
-
-class _Plant(NamedTuple):
-    initial_state: Any
-    step: Any
-    joints: Any
-    tensions: Any
-
-
-def _jax_plant(cfg: LoopConfig) -> _Plant:
-    if cfg.plant == "pendulum":
-        return _Plant(lambda p: pendulum.initial_state(p), pendulum.step, pendulum.joints,
-                      lambda p, s, tau: jnp.full((cable_robot.N_CABLES,), jnp.inf, s.q.dtype))
-
-    def init(p, traj):
-        return cable_robot.initial_state(p, traj.start, jnp.array([1.0, 0.0, 0.0, 0.0]))
-
-    return _Plant(init, cable_robot.step, cable_robot.joints, cable_robot.cable_tensions)
-
-
-def plant_functions(cfg: LoopConfig) -> _Plant:
-    """The plant contract for `cfg.backend` and `cfg.plant`."""
-    if cfg.backend == "mjx":
-        from jaxmpc.plants import mjx as mjx_backend
-
-        return mjx_backend.rollout_plant(cfg)
-    return _jax_plant(cfg)
-
-
 # ------------------------------------------------------------------ helpers
+
+
+def plant_functions(cfg: LoopConfig) -> Plant:
+    """The plant contract for `cfg.backend` and `cfg.plant`."""
+    return registry.dynamics(cfg.plant, cfg.backend)
 
 
 def joint_reference(cfg: LoopConfig, model: Any, reference: Any) -> references.JointReference:
     """Reference samples for k = 0 .. n_steps + hp_max (so the MPC can look ahead)."""
-    n = cfg.n_steps + cfg.hp_max + 1
-    if cfg.plant == "pendulum":
-        return references.velocity_steps(reference.velocity_steps, reference.step_duration, n, cfg.Ts)
-    return references.robot_joint_reference(model, reference, n, cfg.Ts)
+    return cfg.kind.joint_reference(model, reference, cfg.n_steps + cfg.hp_max + 1, cfg.Ts)
 
 
 def move_end_time(cfg: LoopConfig, reference: Any) -> jax.Array:
     """When the reference stops changing [s]."""
-    if cfg.plant == "pendulum":
-        return (reference.velocity_steps.shape[0] - 1) * reference.step_duration
-    return reference.duration
+    return cfg.kind.move_end_time(reference)
 
 
 def holding_current(cfg: LoopConfig, p: Any, reference: Any) -> jax.Array:
     """The current (n,) [A] that holds the plant `p` still at the start."""
-    if cfg.plant == "pendulum":
-        return jnp.zeros(1, p.mass.dtype)
-    quat = jnp.array([1.0, 0.0, 0.0, 0.0], p.mass.dtype)
-    return cable_robot.bias(p, reference.start, quat, jnp.zeros(6, p.mass.dtype)) / p.torque_constant
+    return cfg.kind.holding_current(p, reference)
 
 
 def build_controller(cfg: LoopConfig, scenario: Scenario) -> control.Controller:
@@ -262,16 +237,6 @@ def build_controller(cfg: LoopConfig, scenario: Scenario) -> control.Controller:
     return control.mpc_controller(cfg.task, scenario.mpc, K_tau, model.current_limit, cfg.Ts,
                                   disturbance=cfg.disturbance, reference=cfg.reference,
                                   predictor=cfg.predictor, Hc=cfg.Hc)
-
-
-def _model_terms(cfg, model, q, qd, pose):
-    if cfg.plant == "pendulum":
-        M, h = pendulum.terms(model, q, qd)
-        return M, h, pose, jnp.zeros((), q.dtype)
-    position, quat, residual = cable_robot.forward_kinematics(
-        model, q, pose[0], pose[1], iterations=cfg.fk_iterations)
-    M, h = cable_robot.terms(model, position, quat, qd)
-    return M, h, (position, quat), residual
 
 
 class LoopState(NamedTuple):
@@ -296,21 +261,13 @@ class _Carry(NamedTuple):
     alive: jax.Array
 
 
-def _all_finite(tree) -> jax.Array:
-    leaves = jax.tree_util.tree_leaves(tree)
-    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
-
-
-def initial_loop_state(cfg: LoopConfig, sc: Scenario, plant: _Plant,
+def initial_loop_state(cfg: LoopConfig, sc: Scenario, plant: Plant,
                        controller: control.Controller) -> LoopState:
     """The loop at rest at the start, the plant held by its true holding current;
     every controller starts in its steady holding state from the same reading."""
     dtype = sc.model.mass.dtype
-    if cfg.plant == "pendulum":
-        state0, pose0 = plant.initial_state(sc.plant), ()
-    else:
-        state0 = plant.initial_state(sc.plant, sc.reference)
-        pose0 = (sc.reference.start.astype(dtype), jnp.array([1.0, 0.0, 0.0, 0.0], dtype))
+    state0 = plant.initial_state(sc.plant, sc.reference)
+    pose0 = cfg.kind.initial_pose(sc.reference, dtype)
     u_hold = holding_current(cfg, sc.plant, sc.reference) * jnp.ones(cfg.n_joints, dtype)
     theta0, _ = plant.joints(sc.plant, state0)
     reading0 = sensors.read(theta0, sc.sensor.counts_per_rev, quantized=cfg.quantize)
@@ -321,7 +278,7 @@ def initial_loop_state(cfg: LoopConfig, sc: Scenario, plant: _Plant,
     return LoopState(state0, sensors.init(reading0), controller.init(obs0, u_hold), pose0, u_hold)
 
 
-def loop_step(cfg: LoopConfig, sc: Scenario, plant: _Plant, controller: control.Controller,
+def loop_step(cfg: LoopConfig, sc: Scenario, plant: Plant, controller: control.Controller,
               state: LoopState, target: control.Target, key: jax.Array | None):
     """One control period: sensors, FK and model terms, controller, current
     limit, plant. Pure; used by `rollout` and by the stability analysis.
@@ -338,7 +295,8 @@ def loop_step(cfg: LoopConfig, sc: Scenario, plant: _Plant, controller: control.
                            quantized=cfg.quantize)
     q_m, qd_m, encoder = sensors.measure(state.encoder, reading, cfg.Ts)
     if controller.needs_model:
-        M, h, pose, residual = _model_terms(cfg, sc.model, q_m, qd_m, state.pose)
+        M, h, pose, residual = cfg.kind.model_terms(sc.model, q_m, qd_m, state.pose,
+                                                    cfg.fk_iterations)
     else:
         M, h = jnp.zeros((n, n), dtype), jnp.zeros(n, dtype)
         pose, residual = state.pose, jnp.zeros((), dtype)
@@ -404,7 +362,7 @@ def rollout(cfg: LoopConfig, scenario: Scenario) -> Metrics:
         y = sig["theta_dot"] if velocity else sig["theta"]
         r = ref.vel[k] if velocity else ref.pos[k]
         err = y - r
-        ok = _all_finite(nxt) & jnp.all(jnp.abs(err) < cfg.bound)
+        ok = all_finite(nxt) & jnp.all(jnp.abs(err) < cfg.bound)
         alive = c.alive & ok
         # A diverged run freezes at its last finite state, so no NaN propagates.
         nxt = jax.tree_util.tree_map(lambda a, b: jnp.where(alive, a, b), nxt, c.loop)
@@ -486,13 +444,8 @@ def default_scenario(
     Q = I and lam = 0, `STARTING_GAINS`, the plant's encoder resolution and no
     noise.
     """
-    if cfg.plant == "pendulum":
-        defaults, reference = pendulum.default_params(), pendulum.default_experiment()
-        paper_hp = reference.horizon_velocity
-    else:
-        defaults, reference = cable_robot.default_params(), cable_robot.default_trajectory()
-        paper_hp = (reference.horizon_velocity if cfg.task == "velocity"
-                    else reference.horizon_position)
+    defaults, reference = cfg.kind.defaults()
+    paper_hp = cfg.kind.paper_horizon(reference, cfg.task)
     plant = defaults if plant is None else plant
     model = plant if model is None else model
     dtype = jnp.result_type(float)

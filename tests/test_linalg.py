@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxmpc import linalg
+from jaxmpc.core import linalg
 
 # SPD matrices below have cond <= ~1e2; the unrolled Cholesky then loses at most
 # ~2 digits to round-off, so 1e-12 relative leaves a >10x margin in float64.

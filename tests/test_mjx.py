@@ -23,7 +23,8 @@ import pytest
 import jax
 import jax.numpy as jnp
 
-from jaxmpc import cable_robot, params, pendulum
+from jaxmpc import cable_robot, pendulum
+from jaxmpc.core import pytree as params
 from jaxmpc.plants import mjx as mp
 
 DT = 2e-3  # control period [s] (500 Hz)
@@ -126,12 +127,12 @@ def pend():
                                 inertia_pivot=jnp.asarray(p.inertia_pivot + 0.05 * 0.3**2)),
     }
     mjm, _ = mp.pendulum_model(p, DT)  # the C model: same MJCF and timestep as the MJX plant's
-    plant = mp.pendulum_plant(p)  # the contract path (mp.pendulum_step), as jaxmpc.rollout uses it
+    plant = mp.pendulum_plant()  # the contract path (mp.pendulum_step), as jaxmpc.rollout uses it
     t = _time()
     torque = jnp.asarray((0.05 + 0.15 * np.sin(2 * np.pi * 1.3 * t))[:, None])  # [N m]
     batch = _stack(list(cases.values()))
     mjx_roll = jax.jit(jax.vmap(_rollout(plant.step, plant.joints, DT), in_axes=(0, None, None)))
-    states, (q, qd) = mjx_roll(batch, plant.initial_state(p, PEND_Q0), torque)
+    states, (q, qd) = mjx_roll(batch, mp.pendulum_initial_state(p, PEND_Q0), torque)
     jax_roll = jax.jit(jax.vmap(_rollout(pendulum.step, pendulum.joints, DT),
                                 in_axes=(0, None, None)))
     _, (qh, qdh) = jax_roll(batch, pendulum.initial_state(p, PEND_Q0), torque)
@@ -219,8 +220,8 @@ def robot():
         "light": (light, np.tile(hold, (N_STEPS, 1))),  # 0.5 kg on 0.6 kg holding torques: rises
     }
     mjm, _ = mp.cable_robot_model(p, DT, position=START)  # the C model
-    plant = mp.cable_robot_plant(p)  # the contract path (mp.cable_robot_step)
-    s0 = plant.initial_state(p, START, IDENT)
+    plant = mp.cable_robot_plant()  # the contract path (mp.cable_robot_step)
+    s0 = mp.cable_robot_initial_state(p, START, IDENT)
     h0 = cable_robot.initial_state(p, START, IDENT)
     # joints plus the pose in the hand-written plant's conventions, inside the jitted program
     mjx_roll = jax.jit(_rollout(
@@ -370,9 +371,9 @@ def test_positive_torque_pays_cable_out():
 def test_explicit_model_step_rejects_dt_that_is_not_a_multiple_of_its_timestep():
     p = pendulum.default_params()
     _, model = mp.pendulum_model(p, DT)  # timestep 1 ms
-    plant = mp.pendulum_plant(p, model=model)
+    plant = mp.pendulum_plant(model=model)
     with pytest.raises(ValueError, match="multiple"):
-        plant.step(p, plant.initial_state(p), jnp.zeros(1), 1.5e-3)
+        plant.step(p, mp.pendulum_initial_state(p), jnp.zeros(1), 1.5e-3)
 
 
 def test_export_mjcf(tmp_path):

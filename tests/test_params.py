@@ -16,7 +16,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxmpc import cable_robot, params, pendulum
+from jaxmpc import cable_robot, pendulum
+from jaxmpc.core import pytree
+from jaxmpc.io import schema
 
 DATA = Path(pendulum.__file__).parent / "data"
 LOADERS = {"pendulum.toml": pendulum.from_toml, "cable_robot.toml": cable_robot.from_toml}
@@ -56,13 +58,15 @@ def test_default_params_load_both_plants():
         assert leaf.dtype == jnp.float64
     # Static fields are Python ints (pytree metadata), not leaves, holding the
     # documented defaults (the shipped files have no [simulation] table).
-    def default(specs, key):
-        return next(s.default for s in specs if s.key == key)
+    from jaxmpc.io.params import CABLE_ROBOT_FIELDS, PENDULUM_FIELDS
+
+    def default(fields, key):
+        return fields[key][1].default
 
     assert isinstance(pp.substeps, int)
-    assert pp.substeps == default(pendulum.PARAM_SPECS, "simulation.substeps")
+    assert pp.substeps == default(PENDULUM_FIELDS, "simulation.substeps")
     assert isinstance(rp.substeps, int)
-    assert rp.substeps == default(cable_robot.PARAM_SPECS, "simulation.substeps")
+    assert rp.substeps == default(CABLE_ROBOT_FIELDS, "simulation.substeps")
     assert isinstance(rp.gyroscopic, int) and rp.gyroscopic == 1
     assert len(jax.tree_util.tree_leaves(pp)) == len(dataclasses.fields(pp)) - 1
     assert len(jax.tree_util.tree_leaves(rp)) == len(dataclasses.fields(rp)) - 2
@@ -240,25 +244,25 @@ def test_experiment_not_a_table_raises_value_error(tmp_path):
 
 
 def test_check_value_reports_allowed_range():
-    spec = params.Spec("link.mass", "mass", 0.0, 1e3, lo_open=True, unit="kg")
-    np.testing.assert_array_equal(params.check_value(spec, 0.5), np.asarray(0.5))
+    spec = schema.Number(0.0, 1e3, lo_open=True, unit="kg")
+    np.testing.assert_array_equal(spec.check(0.5, "link.mass", "f.toml"), np.asarray(0.5))
     with pytest.raises(ValueError) as info:
-        params.check_value(spec, -1.0)
+        spec.check(-1.0, "link.mass", "f.toml")
     # The message names the field, the value and the allowed range with its unit.
     assert "link.mass" in str(info.value) and "-1.0" in str(info.value)
     assert "(0, 1000] kg" in str(info.value)
     with pytest.raises(ValueError, match="link.mass"):
-        params.check_value(spec, 1e4)  # above hi
-    shaped = params.Spec("frame.b", "b", -1.0, 1.0, shape=(2, 3))
-    with pytest.raises(ValueError, match=r"frame\.b: got shape \(3, 2\)"):
-        params.check_value(shaped, np.zeros((3, 2)))
+        spec.check(1e4, "link.mass", "f.toml")  # above hi
+    shaped = schema.Number(-1.0, 1.0, shape=(2, 3))
+    with pytest.raises(ValueError, match=r"frame\.b: got .*; expected an array of shape \(2, 3\)"):
+        shaped.check(np.zeros((3, 2)).tolist(), "frame.b", "f.toml")
 
 
 def test_finite_positive():
-    params.finite_positive("x", jnp.array([1.0, 2.0]))
-    params.finite_positive("x", 0.0, allow_zero=True)
+    pytree.finite_positive("x", jnp.array([1.0, 2.0]))
+    pytree.finite_positive("x", 0.0, allow_zero=True)
     for bad in (0.0, -1.0, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="x"):
-            params.finite_positive("x", bad)
+            pytree.finite_positive("x", bad)
     # Under tracing it cannot check, and must not raise.
-    jax.jit(lambda v: (params.finite_positive("x", v), v)[1])(jnp.array(-1.0))
+    jax.jit(lambda v: (pytree.finite_positive("x", v), v)[1])(jnp.array(-1.0))

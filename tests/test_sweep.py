@@ -69,7 +69,7 @@ BAD_SPECS = [
     ("high below low", _replace('low = 0.0, high = 0.05', 'low = 0.05, high = 0.0'),
      "random.payload.mass.high"),
     ("negative payload", _replace('low = 0.0, high = 0.05', 'low = -1.0, high = 0.05'),
-     "grid.payload.mass"),
+     "random.payload.mass.low"),
     ("loguniform from zero", _replace('low = 1e-5, high = 1e-3', 'low = 0.0, high = 1e-3'),
      "random.sensor.noise_std.low"),
     ("bad static value", _replace('Hp = [2, 6]', 'Hp = [2, 6]\ndisturbance = ["psychic"]'),
@@ -108,8 +108,7 @@ def test_rows_equal_unbatched_rollouts(tmp_path):
     table = sweep.variant_table(spec)
     dtype = jnp.result_type(float)
     for controller in spec.controllers:
-        cfg = sweep.loop_config(spec.plant, spec.task, controller, spec.duration, 500.0,
-                                spec.backend, spec.loop)
+        cfg = sweep.loop_config(spec, controller)
         base = sweep.base_scenario(spec, cfg)
         run = jax.jit(lambda values: ro.rollout(cfg, sweep.build_scenario(spec, cfg, base, values)))
         for i in (0, 3, 6):

@@ -47,7 +47,7 @@ def test_gradient_matches_central_differences():
     batch, _ = tuning.make_variants(cfg, payloads=[0.0, 0.05], base=base)
     layout = tuning.Layout(("kp", "ki", "kd", "tau_f"), True, 1)
     weights = tuning.LossWeights(sse=1e3, current=1e-2, du=1e-2)
-    setup = tuning._Setup(tuning.with_checkpoint(cfg), layout, weights,
+    setup = tuning.Setup(cfg.replace(checkpoint=True), layout, weights,
                           tuning.Objective("cvar", 0.75), tuning.OptimizerSpec())
     theta = tuning.initial_parameters(layout, base.pid, 4.0, cfg.Ts)
     args = (batch, base.pid, base.mpc.Hp)
@@ -90,7 +90,7 @@ controller = "pid"
 duration = 0.5
 quantize = true
 dtype = "float64"
-output = "gains/tuned.toml"
+install = "gains/tuned.toml"
 
 [parameters]
 tune = ["kp", "ki"]
@@ -103,12 +103,14 @@ sse = 1.0
 kind = "mean"
 
 [variants]
-payload = [0.0, 0.05]
 seed = 0
+[variants.grid]
+"payload.mass" = [0.0, 0.05]
 
 [holdout]
-payload = [0.025]
 seed = 1
+[holdout.grid]
+"payload.mass" = [0.025]
 
 [optimizer]
 name = "adam"
@@ -126,7 +128,7 @@ def spec_run(tmp_path_factory):
     root = tmp_path_factory.mktemp("tune")
     spec = root / "tune.toml"
     spec.write_text(SPEC)
-    summary = tuning.run_tune_spec(spec, root / "out", verbose=False)
+    summary = tuning.run_tune_spec(spec, root / "out", verbose=False, install=True)
     return spec, root, summary
 
 
@@ -150,21 +152,21 @@ def test_tuning_reduces_loss_and_is_reproducible(spec_run):
     assert a.history[0, 0] == a.initial_loss  # start 0 is the starting gains exactly
 
     # Outputs: the gains TOML (sweep specs read it back), the loss curve, the held-out table.
-    gains, extra = tuning.load_gains(root / "gains" / "tuned.toml", n_joints=1)
-    np.testing.assert_array_equal(gains.kp, a.gains.kp)
-    assert extra["metadata"]["plant"] == "pendulum" and extra["metadata"]["seed"] == 0
-    assert extra["derivative"] == "measurement" and extra["anti_windup"] == "clamp"
-    # ... and so do the paper reproduction's reader (`[pid] gains_file`) and the sweep specs'.
-    from jaxmpc import reproduce, sweep
+    gains = tuning.load_gains(root / "gains" / "tuned.toml", n_joints=1)
+    np.testing.assert_array_equal(gains.pid["kp"], a.gains.kp)
+    assert gains.metadata["plant"] == "pendulum" and gains.metadata["seed"] == 0
+    assert gains.derivative == "measurement" and gains.anti_windup == "clamp"
+    # ... and so do the sweep specs' `[pid] gains_file` (the one reader, modes included).
+    from jaxmpc import sweep
 
-    g, modes = reproduce.load_gains_file(root / "gains" / "tuned.toml", 1)
-    np.testing.assert_array_equal(g["kp"], a.gains.kp)
-    assert modes == {"derivative": "measurement", "anti_windup": "clamp"}
-    parsed = sweep._parse_pid({"gains_file": "gains/tuned.toml"}, "pendulum", root)
-    np.testing.assert_array_equal(parsed["ki"], a.gains.ki)
+    (root / "sweep.toml").write_text('[sweep]\nplant = "pendulum"\ntask = "velocity"\n'
+                                     'duration = 0.5\n[pid]\ngains_file = "gains/tuned.toml"\n')
+    parsed = sweep.load_spec(root / "sweep.toml")
+    np.testing.assert_array_equal(parsed.pid.pid["ki"], a.gains.ki)
+    assert parsed.loop["derivative"] == "measurement" and parsed.loop["anti_windup"] == "clamp"
     assert Path(summary["loss_curve"]).read_bytes()[:4] == b"\x89PNG"
     held = [r for r in summary["rows"] if r["set"] == "holdout"]
-    assert len(held) == 1 and held[0]["payload"] == 0.025
+    assert len(held) == 1 and held[0]["payload.mass"] == 0.025
     assert held[0]["loss_tuned"] < held[0]["loss_start"]
 
     # Same spec again: cached; the CLI helpers parse and run it.
@@ -189,8 +191,8 @@ def _bad(text: str, pattern: str, repl: str) -> str:
     ('tune = ["kp", "ki"]', 'tune = ["kp", "gain"]', "parameters.tune"),
     ('tune = ["kp", "ki"]', 'tune = ["kp", "hp"]', "parameters.tune"),
     ('kind = "mean"', 'kind = "cvar"\nalpha = 1.5', "objective.alpha"),
-    ('payload = [0.0, 0.05]', 'payload = [0.0, -0.05]', "variants.payload"),
-    ('payload = [0.0, 0.05]', 'payload = {uniform = [0.0, 0.1], count = 0}', "variants.payload.count"),
+    ('"payload.mass" = [0.0, 0.05]', '"payload.mass" = [0.0, -0.05]', "variants.grid.payload.mass"),
+    ('"payload.mass" = [0.0, 0.05]', '"payload.masss" = [0.0]', "variants.grid.payload.masss"),
     ('name = "adam"', 'name = "adamm"', "optimizer.name"),
     ('learning_rate = 0.1', 'learning_rate = 0', "optimizer.learning_rate"),
     ('steps = 12', 'steps = 12.5', "optimizer.steps"),
@@ -212,7 +214,7 @@ def test_good_spec_validates(tmp_path):
     spec = tmp_path / "good.toml"
     spec.write_text(SPEC)
     values = tuning.load_spec(spec).values
-    assert values["holdout"]["noise_seeds"] == 1 and values["loss"]["current"] == 0.0
+    assert values["holdout"]["samples"] == 1 and values["loss"]["current"] == 0.0
 
 
 def test_real_horizon_gradient_and_integer_sweep():
@@ -222,7 +224,7 @@ def test_real_horizon_gradient_and_integer_sweep():
     batch, _ = tuning.make_variants(cfg, payloads=[0.0, 0.05], noise_std=2e-4, seed=0)
     base = jax.tree_util.tree_map(lambda x: x[0], batch)
     layout = tuning.Layout(("hp",), True, 1)
-    setup = tuning._Setup(tuning.with_checkpoint(cfg), layout, tuning.LossWeights(),
+    setup = tuning.Setup(cfg.replace(checkpoint=True), layout, tuning.LossWeights(),
                           tuning.Objective(), tuning.OptimizerSpec())
     thetas = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *(
         tuning.initial_parameters(layout, base.pid, hp, cfg.Ts) for hp in (2.5, 4.0, 7.3)))

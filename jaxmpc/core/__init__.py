@@ -1,0 +1,1 @@
+"""Shared maths with no I/O: pytree helpers, small linear algebra, integrators, quaternions."""

@@ -1,0 +1,304 @@
+"""Running a sweep: plan the chunks, check the size, run them, store them safely.
+
+Execution: variants run in fixed-size chunks through one jitted `vmap(rollout)` per
+(controller, static group), compiled once per spec and group, not per chunk (the
+last chunk of a group is padded). Chunks are sharded over all local devices along
+the variant axis. Each chunk is written atomically as its own Parquet file with a
+checksum (`jaxmpc.io.results`); `resume` verifies every finished chunk and
+recomputes a missing or corrupt one, so an interrupted sweep (Ctrl-C, SIGKILL, a
+truncated file) ends bit-identical to an uninterrupted one. The final table,
+`results.parquet`, has one row per (variant, controller); it is assembled chunk by
+chunk, never whole in memory.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Iterator
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxmpc import rollout as ro
+from jaxmpc.io import results as store
+from jaxmpc.sweep.spec import (SweepSpec, base_scenario, build_scenario, describe_gains,
+                               loop_config)
+
+STATUSES = ("ok", "diverged", "slack_cable", "fk_not_converged")
+METRIC_COLUMNS = ("rms_error", "rms_error_worst", "max_error", "sse", "overshoot",
+                  "settling_time", "rms_current", "rms_du", "min_tension", "max_fk_residual",
+                  "diverged", "status")
+MEMORY_FRACTION = 0.5
+"""A results table larger than this fraction of the machine's memory must stream."""
+
+
+def metric_columns(m: ro.Metrics, cfg: ro.LoopConfig) -> dict[str, np.ndarray]:
+    """Flattens batched Metrics (V, ...) into table columns, with the status.
+
+    The status is the worst flag: diverged, then fk_not_converged (FK residual above
+    cfg.fk_tolerance), then slack_cable (a cable pushed: min tension < 0), else ok.
+    """
+    cols = {
+        "rms_error": np.mean(m.rms_error, axis=-1),
+        "rms_error_worst": np.max(m.rms_error, axis=-1),
+        "max_error": np.max(m.max_error, axis=-1),
+        "sse": np.asarray(m.sse),
+        "overshoot": np.max(m.overshoot, axis=-1),
+        "settling_time": np.asarray(m.settling_time),
+        "rms_current": np.mean(m.rms_current, axis=-1),
+        "rms_du": np.mean(m.rms_du, axis=-1),
+        "min_tension": np.asarray(m.min_tension),
+        "max_fk_residual": np.asarray(m.max_fk_residual),
+    }
+    cols = {k: np.asarray(v, np.float64) for k, v in cols.items()}
+    cols["diverged"] = np.asarray(m.diverged)
+    status = np.full(cols["sse"].shape, "ok", dtype=object)
+    status[cols["min_tension"] < 0] = "slack_cable"
+    status[cols["max_fk_residual"] > cfg.fk_tolerance] = "fk_not_converged"
+    status[cols["diverged"]] = "diverged"
+    cols["status"] = status
+    return cols
+
+
+# ------------------------------------------------------------------ the plan
+
+
+@dataclass(frozen=True)
+class Job:
+    """One compiled call: `rows` (a contiguous range) of one static group under one
+    controller, written as chunks/<file>."""
+
+    index: int
+    controller: str
+    static: dict
+    rows: range
+    file: str
+
+    def padded(self, chunk: int) -> np.ndarray:
+        """The row indices, padded to `chunk` with the last row."""
+        rows = np.arange(self.rows.start, self.rows.stop)
+        return np.concatenate([rows, np.full(chunk - len(rows), rows[-1])])
+
+
+def chunk_size(spec: SweepSpec) -> int:
+    """The spec's chunk size, rounded to a multiple of the local device count."""
+    n_dev = len(jax.local_devices())
+    return max(n_dev, (spec.chunk_size // n_dev) * n_dev)
+
+
+def plan(spec: SweepSpec, chunk: int) -> Iterator[Job]:
+    """Every job of `spec` in a fixed order (controllers, static groups, chunks)."""
+    index = 0
+    for controller in spec.controllers:
+        for static, rows in spec.variants.groups():
+            tag = "_".join([controller] + [f"{k}-{v}" for k, v in static.items()])
+            for n, start in enumerate(range(rows.start, rows.stop, chunk)):
+                yield Job(index, controller, static, range(start, min(start + chunk, rows.stop)),
+                          f"{tag}_{n:06d}.parquet")
+                index += 1
+
+
+def projected_size(spec: SweepSpec) -> dict:
+    """Rows and bytes of the final table, before any work."""
+    rows = spec.n_variants * len(spec.controllers)
+    columns = len(spec.grid) + len(spec.random) + len(METRIC_COLUMNS) + 2
+    return {"variants": spec.n_variants, "rows": rows, "columns": columns,
+            "bytes": rows * columns * 8}
+
+
+def _memory_bytes() -> int:
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return 8 << 30
+
+
+def check_size(spec: SweepSpec) -> dict:
+    """The projected size; refuses a table that would not fit in memory unless the
+    spec streams it (`[sweep] stream = true`).
+
+    Raises:
+      ValueError: naming the projected rows and memory against the machine's.
+    """
+    size = projected_size(spec)
+    limit = MEMORY_FRACTION * _memory_bytes()
+    if size["bytes"] > limit and not spec.stream:
+        raise ValueError(
+            f"sweep: {size['variants']:,} variants x {len(spec.controllers)} controllers = "
+            f"{size['rows']:,} rows, a results table of about {size['bytes'] / 2**30:.3g} GiB; "
+            f"expected at most {limit / 2**30:.3g} GiB ({MEMORY_FRACTION:.0%} of this machine's "
+            "memory), or set [sweep] stream = true to write it without loading it")
+    return size
+
+
+# ------------------------------------------------------------------ running
+
+
+def _devices_mesh():
+    devices = jax.local_devices()
+    mesh = jax.sharding.Mesh(np.asarray(devices), ("variants",))
+    return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("variants"))
+
+
+def make_chunk_runner(spec: SweepSpec, cfg: ro.LoopConfig):
+    """One jitted, vmapped function {axis: (C,)} -> Metrics (C, ...), compiled once."""
+    base = base_scenario(spec, cfg)
+    return jax.jit(jax.vmap(lambda values: ro.rollout(cfg, build_scenario(spec, cfg, base, values))))
+
+
+def chunk_values(spec: SweepSpec, rows: np.ndarray, sharding=None) -> dict:
+    """The dynamic axis values of `rows` as device arrays, plus "variant"."""
+    table = spec.variants.rows(rows)
+    dtype = jnp.result_type(float)
+    values = {a: jnp.asarray(table[a], dtype) for a in spec.variants.dynamic_axes}
+    values["variant"] = jnp.asarray(rows, jnp.int32)
+    if sharding is not None:
+        values = jax.device_put(values, sharding)
+    return values
+
+
+@dataclass
+class SweepResult:
+    out_dir: Path
+    table_path: Path | None
+    rows: int
+    seconds: float
+    variant_steps_per_s: float
+    recomputed: list
+
+
+def _metadata(spec: SweepSpec, chunk: int) -> dict:
+    return {**store.machine_metadata(), "spec": spec.source, "name": spec.name,
+            "gains": describe_gains(spec),
+            "seed": spec.seed, "n_variants": spec.n_variants,
+            "controllers": list(spec.controllers), "chunk_size": chunk}
+
+
+def _prepare(out: Path, spec: SweepSpec, chunk: int, resume: bool, force: bool,
+             say: Callable[[str], None]) -> None:
+    """Refuses, clears or checks an existing output folder (before any work)."""
+    if not out.exists():
+        return
+    if resume and store.is_ours(out):
+        import json
+
+        old = json.loads((out / "meta.json").read_text())
+        if old.get("spec") != spec.source or old.get("chunk_size") != chunk:
+            raise ValueError(f"{out}: was written by a different spec or chunk size; "
+                             "use --force to start over")
+        return
+    if force:
+        if not (out.is_dir() and not any(out.iterdir())):  # an empty folder holds nothing
+            store.clear(out, say)
+        return
+    raise FileExistsError(f"{out} exists; pass --resume to continue it or --force to overwrite")
+
+
+def run_sweep(spec: SweepSpec, out_dir: str | Path, *, resume: bool = False, force: bool = False,
+              progress: bool = True, chunk_filter: Callable[[int], bool] | None = None,
+              say: Callable[[str], None] = print) -> SweepResult:
+    """Runs (or resumes) a sweep and writes `out_dir/results.parquet`.
+
+    Args:
+      spec: a validated SweepSpec.
+      out_dir: results folder; refused if it exists unless `resume` (then every
+        finished chunk is verified, and a missing or corrupt one recomputed) or
+        `force` (only a folder jaxmpc wrote is removed).
+      chunk_filter: run only the chunks whose index it accepts (the share of one
+        process when several hosts split a sweep; see the README). Sharing
+        processes lock the folder together, against any exclusive writer.
+    Raises:
+      ValueError (too large, other spec), FileExistsError, OutputError (a folder
+      that is not jaxmpc's, or one in use by another process).
+    """
+    from tqdm import tqdm
+
+    out = Path(out_dir)
+    chunk = chunk_size(spec)
+    check_size(spec)
+    _prepare(out, spec, chunk, resume, force, say)
+    chunks_dir = out / "chunks"
+    with store.FolderLock(out, share=chunk_filter is not None):
+        chunks_dir.mkdir(parents=True, exist_ok=True)
+        store.write_json(out / "meta.json", _metadata(spec, chunk))
+        todo, recomputed = [], []
+        for job in plan(spec, chunk):
+            if chunk_filter is not None and not chunk_filter(job.index):
+                continue
+            valid, why = store.chunk_is_valid(chunks_dir / job.file)
+            if valid:
+                continue
+            if why != "missing":
+                say(f"   recomputing {job.file}: {why}")
+                recomputed.append(job.file)
+            todo.append(job)
+        sharding = _devices_mesh()
+        runners: dict = {}
+        t0 = time.perf_counter()
+        done_steps = 0
+        bar = tqdm(total=sum(len(j.rows) for j in todo), unit="variant", disable=not progress,
+                   desc=spec.name)
+        for job in todo:
+            cfg = loop_config(spec, job.controller, job.static)
+            key = (job.controller, tuple(job.static.items()))
+            if key not in runners:
+                runners[key] = make_chunk_runner(spec, cfg)
+            metrics = jax.block_until_ready(runners[key](chunk_values(spec, job.padded(chunk),
+                                                                      sharding)))
+            n = len(job.rows)
+            metrics = jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], metrics)
+            store.write_chunk(chunks_dir / job.file,
+                              lambda p, job=job, m=metrics, cfg=cfg: _write_rows(p, spec, job, m, cfg))
+            done_steps += n * cfg.n_steps
+            bar.update(n)
+        bar.close()
+        seconds = time.perf_counter() - t0
+        table_path = _assemble(out, spec, chunk)
+    return SweepResult(out, table_path, spec.n_variants * len(spec.controllers), seconds,
+                       done_steps / max(seconds, 1e-9), recomputed)
+
+
+def _write_rows(path: Path, spec: SweepSpec, job: Job, metrics: ro.Metrics,
+                cfg: ro.LoopConfig) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    rows = np.arange(job.rows.start, job.rows.stop)
+    table = spec.variants.rows(rows)
+    cols = {"variant": rows, "controller": np.full(len(rows), job.controller, dtype=object)}
+    cols.update({a: table[a] for a in list(spec.grid) + list(spec.random)})
+    cols.update(metric_columns(metrics, cfg))
+    arrow = pa.table({k: pa.array(list(v) if np.asarray(v).dtype == object else v)
+                      for k, v in cols.items()})
+    pq.write_table(arrow, path)
+
+
+def _assemble(out: Path, spec: SweepSpec, chunk: int) -> Path | None:
+    """Writes results.parquet from every chunk, one at a time, once all exist."""
+    import pyarrow.parquet as pq
+
+    files = [out / "chunks" / job.file for job in plan(spec, chunk)]
+    if not all(store.chunk_is_valid(f)[0] for f in files):
+        return None
+    table_path = out / "results.parquet"
+
+    def write(path: Path) -> None:
+        writer = None
+        for f in files:
+            part = pq.read_table(f)
+            if writer is None:
+                writer = pq.ParquetWriter(path, part.schema)
+            writer.write_table(part.cast(writer.schema))
+        writer.close()
+
+    store.write_atomic(table_path, write)
+    return table_path
+
+
+__all__ = ["Job", "METRIC_COLUMNS", "STATUSES", "SweepResult", "check_size", "chunk_size",
+           "chunk_values", "make_chunk_runner", "metric_columns", "plan", "projected_size",
+           "run_sweep"]
