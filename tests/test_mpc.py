@@ -540,3 +540,48 @@ def test_check_functions_accept_batched_values():
     mpc.check_torque_constant(np.stack([np.eye(6) * 0.03] * 3))
     with pytest.raises(ValueError, match="Hc"):
         mpc.check_control_horizon(4, np.array([5, 3]))
+
+
+# ------------------------------------------- every horizon 1..50, vectorised
+
+HP_ALL = np.arange(1, 51)
+
+
+def _stacked_problems(n, seed0):
+    """One random problem per H_p in HP_ALL, stacked along a leading axis."""
+    probs = [_problem(seed0 + int(Hp), n) for Hp in HP_ALL]
+    keys = ("M", "h_n", "K_tau", "q", "qd", "r", "dr", "d")
+    return probs, {k: np.stack([p[k] for p in probs]) for k in keys}
+
+
+@pytest.mark.parametrize("n", [1, 6])
+@pytest.mark.parametrize("Ts", TS_VALUES)
+def test_closed_form_laws_are_lstsq_minimisers_for_every_horizon(n, Ts):
+    """Laws (19), (30) (both predictors) and both preview laws equal the numpy
+    least-squares minimiser of their cost at every H_p in 1..50 (one vmapped
+    call per law over the 50 horizons, each with its own random problem)."""
+    probs, S = _stacked_problems(n, 5000 + 10 * n)
+    hps = jnp.asarray(HP_ALL, jnp.float64)
+    u_vel = jax.vmap(lambda s, hp: mpc.velocity_control(
+        s["M"], s["h_n"], s["K_tau"], s["qd"], s["r"], s["d"], hp, Ts))(S, hps)
+    u_pos = {pred: jax.vmap(lambda s, hp, pred=pred: mpc.position_control(
+        s["M"], s["h_n"], s["K_tau"], s["q"], s["qd"], s["r"], s["dr"], s["d"], hp, Ts,
+        predictor=pred))(S, hps) for pred in ("published", "eq20")}
+    rng = np.random.default_rng(77 + n)
+    r_pos = np.cumsum(rng.normal(size=(len(HP_ALL), mpc.HP_MAX, n)), axis=1) * 0.1
+    r_vel = rng.normal(size=(len(HP_ALL), mpc.HP_MAX, n))
+    u_pos_pre = jax.vmap(lambda s, r, hp: mpc.position_control_preview(
+        s["M"], s["h_n"], s["K_tau"], s["q"], s["qd"], r, s["d"], hp, Ts))(S, r_pos, hps)
+    u_vel_pre = jax.vmap(lambda s, r, hp: mpc.velocity_control_preview(
+        s["M"], s["h_n"], s["K_tau"], s["qd"], r, s["d"], hp, Ts))(S, r_vel, hps)
+    for i, Hp in enumerate(HP_ALL):
+        p = probs[i]
+        ref = _lstsq_single(p, 1, int(Hp), Ts, np.broadcast_to(p["r"], (Hp, n)))
+        assert _rel(u_vel[i], ref) < RTOL_LSTSQ, ("velocity", Hp)
+        for pred, u in u_pos.items():
+            ref = _lstsq_single(p, 2, int(Hp), Ts, _linear_reference(p, int(Hp), pred))
+            assert _rel(u[i], ref) < RTOL_LSTSQ, (pred, Hp)
+        ref = _lstsq_single(p, 2, int(Hp), Ts, r_pos[i])
+        assert _rel(u_pos_pre[i], ref) < RTOL_LSTSQ, ("position preview", Hp)
+        ref = _lstsq_single(p, 1, int(Hp), Ts, r_vel[i])
+        assert _rel(u_vel_pre[i], ref) < RTOL_LSTSQ, ("velocity preview", Hp)
