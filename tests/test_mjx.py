@@ -30,33 +30,43 @@ DT = 2e-3  # control period [s] (500 Hz)
 N_STEPS = 500  # 1 s open loop
 
 # ---- tolerances (max abs error over the 500 control steps) ----
+# The README quotes measured agreements; each tolerance below is that quoted
+# number times SAFETY, a margin for another CPU, BLAS or XLA version
+# reassociating float64 sums (a few ulps per step, so a few x at most).
+SAFETY = 4.0
 # MJX (rk4_step on mjx.forward) vs MuJoCo C (mj_step, RK4), no constraint rows:
 # the same RK4-Munthe-Kaas arithmetic on forward dynamics that agree to
-# ~1e-15 relative; 1000 steps accumulate rounding to ~1e-15 (measured 1.1e-15
-# in qpos, 4.6e-15 in qvel). 1e-11 leaves a wide margin for other BLAS/CPUs.
-MJX_VS_C_TOL = 1e-11
+# ~1e-16 per step; 1000 substeps accumulate rounding (measured 1.1e-15 in
+# qpos, 5.8e-15 in qvel; README quotes 1e-15 for qpos). Not bit for bit.
+MJX_VS_C_QPOS_TOL = SAFETY * 1.1e-15  # [m], quaternion components
+MJX_VS_C_QVEL_TOL = SAFETY * 5.8e-15  # [m/s], [rad/s]
 # Pendulum with Coulomb friction: the frictionloss row is solved iteratively
 # (Newton, opt.tolerance = 1e-8) by two different solver implementations, so
 # they agree to the solver tolerance, not to rounding (measured 3.4e-9 rad,
 # 1.4e-8 rad/s).
-MJX_VS_C_FRICTION_Q_TOL = 1e-7  # [rad]
-MJX_VS_C_FRICTION_QD_TOL = 1e-6  # [rad/s]
+MJX_VS_C_FRICTION_Q_TOL = SAFETY * 3.4e-9  # [rad]
+MJX_VS_C_FRICTION_QD_TOL = SAFETY * 1.4e-8  # [rad/s]
 # Hand-written robot vs MJX: the same rigid-cable dynamics (Cartesian
 # Newton-Euler with reflected pulley inertia vs MuJoCo's tendon armature, equal
 # to rounding) and two variants of the same integrator: RK4-Munthe-Kaas with a
 # 3rd-order dexp^-1, in world axes (hand-written, q = exp(phi) q0) and in body
 # axes (MuJoCo, q = q0 exp(phi)). Both are 4th order; they differ by their
-# truncation errors. Measured at the default h = 1 ms (2 substeps): position
-# 3e-14 m, quaternion 9e-13, omega 1e-11 rad/s, theta 1.1e-11 rad, theta_dot
-# 9e-11 rad/s (16x less at h = 0.5 ms, as 4th order predicts).
-ROBOT_POSE_TOL = 1e-10  # [m] and quaternion components
-ROBOT_THETA_TOL = 1e-9  # [rad]; theta = rho / r is 50x the pose scale (r = 2 cm)
-ROBOT_THETA_DOT_TOL = 1e-8  # [rad/s]
+# truncation errors. Measured at the default h = 1 ms (2 substeps), worst of
+# the three cases: position 3.0e-14 m, quaternion 8.6e-13, velocity 1.1e-13
+# m/s, omega 9.7e-12 rad/s, theta 1.13e-11 rad, theta_dot 8.6e-11 rad/s (16x
+# less at h = 0.5 ms: `test_robot_hand_written_vs_c_shrinks_at_fourth_order`).
+ROBOT_POSITION_TOL = SAFETY * 3.0e-14  # [m]; README: 3e-14 m
+ROBOT_QUAT_TOL = SAFETY * 8.6e-13
+ROBOT_VELOCITY_TOL = SAFETY * 1.1e-13  # [m/s]
+ROBOT_OMEGA_TOL = SAFETY * 9.7e-12  # [rad/s]
+ROBOT_THETA_TOL = SAFETY * 1.13e-11  # [rad]; README: 1.1e-11 rad
+ROBOT_THETA_DOT_TOL = SAFETY * 8.6e-11  # [rad/s]
 # Hand-written pendulum vs MJX with F_c = 0: the same ODE and RK4. MJX keeps
 # its friction row at the 1e-12 N m floor (MIN_FRICTIONLOSS), worth at most
-# F / I t^2 / 2 = 8e-11 rad over 1 s; measured 5e-15 rad, 2e-14 rad/s.
-PEND_Q_TOL = 1e-9  # [rad]
-PEND_QD_TOL = 1e-9  # [rad/s]
+# F / I t^2 / 2 = 8e-11 rad over 1 s; measured 4.6e-15 rad, 2.0e-14 rad/s
+# (and MJX vs C frictionless 5.1e-15 rad, 2.1e-14 rad/s; README: 5e-15 rad).
+PEND_Q_TOL = SAFETY * 5.1e-15  # [rad]
+PEND_QD_TOL = SAFETY * 2.1e-14  # [rad/s]
 # With F_c = 4e-3 N m the two frictions differ by design: MuJoCo's
 # frictionloss is dry friction (sticks at rest, a soft constraint), the
 # hand-written one is F_c tanh(qd / 0.01 rad/s). They disagree near each
@@ -248,18 +258,18 @@ def test_robot_mjx_matches_mujoco_c(robot, case):
     c = robot["cases"][case]
     mjm = robot["mjm"] if case == "wiggle" else _c_model_for(robot["mjm"], c["p"])
     cq, cv = _c_rollout(mjm, robot["s0"].qpos, robot["s0"].qvel, c["torques"])
-    assert _max(c["mjx"].qpos, cq) < MJX_VS_C_TOL
-    assert _max(c["mjx"].qvel, cv) < MJX_VS_C_TOL
+    assert _max(c["mjx"].qpos, cq) < MJX_VS_C_QPOS_TOL
+    assert _max(c["mjx"].qvel, cv) < MJX_VS_C_QVEL_TOL
 
 
 @pytest.mark.parametrize("case", ["wiggle", "payload", "light"])
 def test_robot_hand_written_matches_mjx(robot, case):
     c = robot["cases"][case]
     pose, h = c["pose"], c["jax"]
-    assert _max(pose.position, h.position) < ROBOT_POSE_TOL
-    assert _max(pose.quat, h.quat) < ROBOT_POSE_TOL
-    assert _max(pose.velocity, h.velocity) < ROBOT_POSE_TOL
-    assert _max(pose.angular_velocity, h.angular_velocity) < ROBOT_POSE_TOL
+    assert _max(pose.position, h.position) < ROBOT_POSITION_TOL
+    assert _max(pose.quat, h.quat) < ROBOT_QUAT_TOL
+    assert _max(pose.velocity, h.velocity) < ROBOT_VELOCITY_TOL
+    assert _max(pose.angular_velocity, h.angular_velocity) < ROBOT_OMEGA_TOL
     assert _max(c["joints"][0], c["jax_joints"][0]) < ROBOT_THETA_TOL
     assert _max(c["joints"][1], c["jax_joints"][1]) < ROBOT_THETA_DOT_TOL
 
@@ -292,6 +302,46 @@ def test_payload_mass_is_a_traced_parameter(robot):
     # A quarter of the free-flight rise (0.1/0.5) g t^2 / 2 at least (the
     # cables' geometry and the reflected pulley inertia slow it).
     assert float(z_light - START[2]) > 0.25 * 0.5 * (0.1 / 0.5) * 9.81
+
+
+# Step halving: the hand-written robot against MuJoCo C (which equals MJX to
+# ~1e-15, above) at h = 1 ms and 0.5 ms. A 4th-order difference of two RK4
+# schemes shrinks 2^4 = 16x; 3rd order would give 8x, 5th 32x. Measured 15.7x
+# (position) and 16.0x (theta). The band excludes the neighbouring orders.
+FOURTH_ORDER_RATIO_BAND = (12.0, 21.0)
+# At h = 0.5 ms the difference (7e-13 rad, 2e-15 m) must still sit above the
+# rounding floor, or the ratio measures rounding: theta only (position is at
+# rounding by then), with a floor 50x below the measured value.
+HALVED_THETA_FLOOR = 1e-14  # [rad]
+
+
+def _c_theta_rollout(p, substeps, torques):
+    """MuJoCo C at timestep DT / substeps: (positions (N, 3), theta (N, 6))."""
+    mjm, _ = mp.cable_robot_model(p, DT, substeps=substeps, position=START)
+    s0 = mp.cable_robot_initial_state(p, START, IDENT)
+    q, v = _c_rollout(mjm, s0.qpos, s0.qvel, torques)
+    states = mp.MjxState(jnp.asarray(q), jnp.asarray(v), jnp.zeros_like(jnp.asarray(v)))
+    theta = jax.vmap(lambda s: mp.cable_robot_joints(p, s)[0])(states)
+    return q[:, :3], np.asarray(theta)
+
+
+def test_robot_hand_written_vs_c_shrinks_at_fourth_order(robot):
+    """The hand-written/MuJoCo residual is integrator truncation error: it
+    drops ~16x when both integrators' step halves (1 ms -> 0.5 ms)."""
+    torques = robot["cases"]["wiggle"]["torques"]
+    p0 = robot["cases"]["wiggle"]["p"]
+    diffs = {}
+    for substeps in (2, 4):
+        p = params.replace(p0, substeps=substeps)
+        c_pos, c_theta = _c_theta_rollout(p, substeps, torques)
+        roll = jax.jit(_rollout(cable_robot.step, cable_robot.joints, DT))
+        states, (theta, _) = roll(p, cable_robot.initial_state(p, START, IDENT),
+                                  jnp.asarray(torques))
+        diffs[substeps] = (_max(states.position, c_pos), _max(theta, c_theta))
+    assert diffs[2][0] < ROBOT_POSITION_TOL and diffs[2][1] < ROBOT_THETA_TOL
+    assert diffs[4][1] > HALVED_THETA_FLOOR
+    lo, hi = FOURTH_ORDER_RATIO_BAND
+    assert lo < diffs[2][1] / diffs[4][1] < hi, diffs
 
 
 # ------------------------------------------------- cheap checks (no MJX jit)
@@ -454,3 +504,52 @@ def test_closed_loop_pendulum_velocity_mpc_hand_written_vs_mjx():
     a, b = _closed_loops("pendulum", "velocity", 1.0)
     assert not a.diverged and not b.diverged
     np.testing.assert_allclose(b.rms_error, a.rms_error, rtol=CLOSED_LOOP_RMS_RTOL)
+
+
+# Short closed loops in the default suite (0.1 s, fast-compiled): the same
+# checks as the slow tests above, over the first 50 control periods, where the
+# robot's move starts (quintic) and the pendulum steps to 2 rad/s. The plants
+# agree to ~1e-14 over 0.1 s, far below one encoder count (7.7e-4 rad robot,
+# 9.6e-5 rad pendulum), so every reading and therefore every current is the
+# same; the residual in theta is the plants' open-loop one.
+SHORT_LOOP_DURATION = 0.1  # [s]
+SHORT_LOOP_THETA_TOL = SAFETY * 1.13e-11  # [rad]: the open-loop theta bound (1 s)
+SHORT_LOOP_QD_TOL = SAFETY * 2.1e-14  # [rad/s]: the pendulum's open-loop bound
+# The two backends' loops are two separately compiled programs, so XLA may
+# reassociate the controller's (identical) FK / model / law arithmetic
+# differently: the currents agree to rounding (measured 8.9e-16 A on currents
+# of ~1.5 A), given the identical encoder readings asserted alongside.
+SHORT_LOOP_U_TOL = 1e-13  # [A]
+
+
+def _short_closed_loops(kind, task, **scenario):
+    from fastjit import compiled
+
+    from jaxmpc import rollout as R
+
+    out = {}
+    for backend in ("jax", "mjx"):
+        cfg = R.LoopConfig(plant=kind, task=task, backend=backend,
+                           duration=SHORT_LOOP_DURATION, traces=True)
+        sc = R.default_scenario(cfg, **scenario)
+        out[backend] = jax.tree_util.tree_map(
+            np.asarray, compiled(functools.partial(R.rollout, cfg), sc)(sc))
+    return out["jax"], out["mjx"]
+
+
+def test_short_closed_loop_robot_position_mpc_hand_written_equals_mjx():
+    a, b = _short_closed_loops("cable_robot", "position")
+    assert not a.diverged and not b.diverged
+    assert float(np.ptp(a.traces.u)) > 1e-3  # the controller acts
+    assert _max(a.traces.y, b.traces.y) < SHORT_LOOP_THETA_TOL
+    assert _max(a.traces.q_meas, b.traces.q_meas) == 0.0
+    assert _max(a.traces.u, b.traces.u) < SHORT_LOOP_U_TOL
+
+
+def test_short_closed_loop_pendulum_velocity_mpc_hand_written_equals_mjx():
+    p = pendulum.default_params()
+    a, b = _short_closed_loops("pendulum", "velocity",
+                               plant=params.replace(p, coulomb_friction=jnp.asarray(0.0)))
+    assert not a.diverged and not b.diverged
+    assert _max(a.traces.y, b.traces.y) < SHORT_LOOP_QD_TOL
+    assert _max(a.traces.u, b.traces.u) < SHORT_LOOP_U_TOL
