@@ -164,7 +164,7 @@ def test_known_stable_and_unstable_pendulum_loops_fall_on_their_side_of_one():
     assert unstable["rho"] > 1.2
     assert stable["rho"] < 0.8
     c = st.confusion(merged["predicted_unstable"], merged["unstable_observed"])
-    assert c["tp"] + c["fp"] + c["fn"] + c["tn"] == 4
+    assert c["fp"] == c["fn"] == 0 and c["tp"] + c["tn"] == 4
 
 
 def test_preview_controller_equals_linear_on_a_linear_reference():
@@ -230,3 +230,56 @@ def test_robot_hold_known_stable_and_unstable():
     rho, _ = st.spectral_radius(lin.J)
     assert rho[0] > 1.5 and rho[1] < 0.95
     assert float(jnp.max(lin.residual)) < 1e-8  # exact model: the start is a fixed point
+
+
+# ------------------------------------------- the robot, fast (default suite)
+
+# The nominal state of a hold is an exact fixed point when the model errs only
+# in inertia (gravity and the holding current are unchanged): rounding only.
+HOLD_FIXED_POINT_TOL = 1e-10  # [tangent units]
+# A stable hold driven by 1e-6 rad of angle noise keeps its error near the
+# noise level; measured <= 5e-6 rad. An unstable one grows to the current
+# limit (saturated in >= 10 % of the second half: `ValidationConfig`).
+STABLE_HOLD_MAX_ERROR = 1e-4  # [rad]
+SATURATION_FRACTION = 0.1
+# (H_p, model inertia error, model pulley-inertia error): the nominal 2 -> 3
+# boundary and a few mismatched variants on both sides of it.
+ROBOT_VARIANTS = ((1.0, 0.0, 0.0), (2.0, 0.0, 0.0), (3.0, 0.0, 0.0), (14.0, 0.0, 0.0),
+                  (2.0, 0.5, 0.0), (3.0, 0.5, 0.0), (2.0, 0.0, -0.5), (3.0, 0.0, 0.5))
+
+
+def _robot_hold(cfg, hp, inertia_error, pulley_error):
+    sc = ro.default_scenario(cfg, Hp=hp, noise_std=1e-6)
+    model = dataclasses.replace(sc.model, inertia_diag=sc.model.inertia_diag * (1 + inertia_error),
+                                pulley_inertia=sc.model.pulley_inertia * (1 + pulley_error))
+    traj = dataclasses.replace(sc.reference, end=sc.reference.start)
+    return sc._replace(model=model, reference=traj)
+
+
+def test_robot_hold_stability_boundary_and_simulated_growth():
+    """Position MPC holding the robot at its start pose, exact encoder:
+    rho > 1 at H_p = 2 and < 1 at H_p = 3 (nominal model), and on every
+    variant rho > 1 exactly when the simulated hold (1e-6 rad noise, 1 s)
+    ends at the current limit: no false positive, no false negative."""
+    from fastjit import compiled
+
+    cfg = ro.LoopConfig(plant="cable_robot", task="position", controller="mpc", quantize=False)
+    hp, ie, pe = (jnp.asarray(c) for c in zip(*ROBOT_VARIANTS))
+    lin = compiled(jax.vmap(lambda *v: st.linearise(cfg, _robot_hold(cfg, *v))), hp, ie, pe)(
+        hp, ie, pe)
+    assert float(jnp.max(lin.residual)) < HOLD_FIXED_POINT_TOL
+    rho, _ = st.spectral_radius(np.asarray(lin.J))
+    assert rho[1] > 1.0 > rho[2]  # the nominal boundary: H_p = 2 unstable, 3 stable
+    assert rho[0] > rho[1] and rho[3] < 1.0  # H_p = 1 worse still; the paper's 14 stable
+    rcfg = cfg.replace(duration=1.0, traces=True)
+    m = compiled(jax.vmap(lambda *v: ro.rollout(rcfg, _robot_hold(rcfg, *v))), hp, ie, pe)(
+        hp, ie, pe)
+    u = np.asarray(m.traces.u)
+    half = u.shape[1] // 2
+    saturated = np.mean(np.any(np.abs(u[:, half:]) >= 10.0 * (1 - 1e-6), axis=-1), axis=-1)
+    observed = np.asarray(m.diverged) | (saturated >= SATURATION_FRACTION)
+    c = st.confusion(rho > 1.0, observed)
+    assert c["fp"] == c["fn"] == 0, (rho, saturated)
+    assert c["tp"] >= 3 and c["tn"] >= 3
+    err = np.max(np.abs(np.asarray(m.traces.y - m.traces.ref)), axis=(1, 2))
+    assert np.all(err[rho < 1.0] < STABLE_HOLD_MAX_ERROR), err
