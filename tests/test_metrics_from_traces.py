@@ -29,6 +29,8 @@ robot position MPC and PID, and a pendulum run that diverges mid-run.
 from __future__ import annotations
 
 import dataclasses
+import functools
+import math
 from functools import partial
 
 import jax
@@ -37,7 +39,7 @@ import numpy as np
 import pytest
 
 from fastjit import compiled
-from jaxmpc import cable_robot
+from jaxmpc import cable_robot, pid
 from jaxmpc import rollout as ro
 
 # The online sums and the NumPy sums add the same float64 numbers in the same
@@ -48,15 +50,28 @@ RTOL_SUM = 1e-12
 ATOL_EXACT = 1e-12
 
 
+# Explicit PID gains (kp, ki, kd) per (plant, task), so the pinned golden
+# numbers below do not move when the shipped or starting gains are retuned.
+GAINS = {("pendulum", "velocity"): (4.0, 60.0, 0.0),
+         ("cable_robot", "velocity"): (0.4, 10.0, 0.0),
+         ("cable_robot", "position"): (20.0, 200.0, 0.5)}
+
+
+def _gains(cfg):
+    kp, ki, kd = GAINS[(cfg.plant, cfg.task)]
+    full = lambda v: jnp.full(cfg.n_joints, v, jnp.float64)  # noqa: E731
+    return pid.PIDGains(full(kp), full(ki), full(kd), full(0.0), full(0.0))
+
+
 def _short_pendulum(cfg, steps=(2.0, 5.0, 3.0), step_duration=0.1, Hp=None):
-    sc = ro.default_scenario(cfg, Hp=Hp)
+    sc = ro.default_scenario(cfg, Hp=Hp, gains=_gains(cfg))
     exp = dataclasses.replace(sc.reference, velocity_steps=jnp.asarray(steps, jnp.float64),
                               step_duration=jnp.asarray(step_duration, jnp.float64))
     return sc._replace(reference=exp)
 
 
 def _short_robot(cfg, rise=0.01, move=0.2, Hp=None):
-    sc = ro.default_scenario(cfg, Hp=Hp)
+    sc = ro.default_scenario(cfg, Hp=Hp, gains=_gains(cfg))
     traj = sc.reference
     traj = dataclasses.replace(traj, end=traj.start + jnp.asarray([0.0, 0.0, rise]),
                                duration=jnp.asarray(move, jnp.float64))
@@ -91,6 +106,7 @@ CASES = {
 }
 
 
+@functools.lru_cache(maxsize=None)
 def _run(name):
     cfg, build = CASES[name]
     cfg = cfg.replace(traces=True)
@@ -187,3 +203,41 @@ def test_metrics_equal_numpy_recomputation_from_traces(name):
         assert np.isfinite(float(m.min_tension))
         if cfg.controller == "mpc":
             assert float(m.max_fk_residual) > 0
+
+
+# ------------------------------------------------------------- golden numbers
+
+# The same short runs, pinned (float64, fast-compiled, explicit gains above;
+# recorded from this code). A float64 run is deterministic on one platform;
+# another XLA may reassociate sums (~1e-15 relative), which moves the metrics
+# by as little unless it flips an encoder count (a reading within ~1e-15 of
+# a quantisation boundary), so 1e-9 is both loose enough and a real pin:
+# any change to a plant, law, sensor or metric moves these far more.
+GOLDEN_RTOL = 1e-9
+GOLDEN_ATOL = 1e-12  # for values that are exactly 0
+GOLDEN = {
+    'pendulum_velocity_mpc': dict(rms_error=0.6979049237389866, max_error=2.858190901861996, sse=85.23747445134612, overshoot=0.024023381327920923, settling_time=0.013999999999999985, rms_current=2.6664640386174425, rms_du=1.1025242034991338, min_tension=math.inf, diverged=False),
+    'pendulum_velocity_pid': dict(rms_error=0.7551919563139808, max_error=2.9620242840565885, sse=99.80510590423405, overshoot=0.26497249019537383, settling_time=0.017999999999999988, rms_current=2.4636681240765834, rms_du=0.7268197285100478, min_tension=math.inf, diverged=False),
+    'pendulum_velocity_diverged': dict(rms_error=0.6049423317420464, max_error=2.0, sse=18.297761236675203, overshoot=0.0, settling_time=0.14999999999999997, rms_current=2.52452168807452, rms_du=1.3018036889757358, min_tension=math.inf, diverged=True),
+    'robot_velocity_mpc': dict(rms_error=0.4309468168479531, max_error=0.7720564294927303, sse=166.98756046212995, overshoot=0.06509585776804194, settling_time=0.09999999999999998, rms_current=0.8085816502032438, rms_du=0.4620683920089355, min_tension=-0.44663359497769894, diverged=False),
+    'robot_position_mpc': dict(rms_error=0.0076425479354948755, max_error=0.013140594159779084, sse=0.05225256053541376, overshoot=0.009862430278559486, settling_time=0.09999999999999998, rms_current=0.7744015873535087, rms_du=0.27123403645617994, min_tension=0.412057488613144, diverged=False),
+    'robot_position_pid': dict(rms_error=0.0429839281050486, max_error=0.07262027456255282, sse=1.6613465965471952, overshoot=0.05042673133416997, settling_time=0.09999999999999998, rms_current=0.7532474176555222, rms_du=0.14784149724198767, min_tension=0.7536529028464976, diverged=False),
+}
+
+
+def _golden_row(m):
+    return dict(rms_error=float(np.max(m.rms_error)), max_error=float(np.max(m.max_error)),
+                sse=float(m.sse), overshoot=float(np.max(m.overshoot)),
+                settling_time=float(m.settling_time), rms_current=float(np.mean(m.rms_current)),
+                rms_du=float(np.mean(m.rms_du)), min_tension=float(m.min_tension),
+                diverged=bool(m.diverged))
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_golden_numbers(name):
+    got = _golden_row(_run(name)[2])
+    want = GOLDEN[name]
+    assert got["diverged"] == want["diverged"]
+    for k, v in want.items():
+        if k != "diverged":
+            assert got[k] == pytest.approx(v, rel=GOLDEN_RTOL, abs=GOLDEN_ATOL), k
