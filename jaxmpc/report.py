@@ -2,11 +2,13 @@
 
 Plots (PNG, matplotlib Agg):
   * heatmap_<axis>.png: mean RMS tracking error of the MPC over H_p x each
-    other grid axis (diverged variants excluded, shown hatched/blank);
+    other grid axis (flagged variants excluded; a cell with none left is blank);
   * stability_<axis>.png: the fraction of diverged variants over the same grid;
   * mpc_vs_pid_payload.png: both controllers' RMS error across payload mass;
   * smoothness.png: RMS du against RMS error, per controller (the trade-off).
-Diverged variants never enter a mean: they are counted separately.
+Flagged variants (status diverged, slack_cable or fk_not_converged) never
+enter a mean, a median or a comparison: they are counted separately, so no
+summary number comes from a run that diverged, pushed a cable or lost its FK.
 """
 
 from __future__ import annotations
@@ -31,22 +33,28 @@ def load(results: str | Path):
     return pd.read_parquet(path)
 
 
+def usable(df):
+    """The rows whose status is "ok" (not diverged, no slack cable, FK converged)."""
+    return df[df["status"] == "ok"]
+
+
 def summary(df) -> str:
     """A text table: per controller, the status counts and the medians of the
-    metrics over the variants that did not diverge."""
+    metrics over the unflagged (status "ok") variants."""
     lines = []
     header = f"{'controller':<10} {'variants':>8} {'ok':>7} {'diverged':>8} {'slack':>6} {'fk_fail':>7}"
     header += "".join(f" {m:>13}" for m in METRICS)
     lines.append(header)
     for ctrl, g in df.groupby("controller", sort=True):
         counts = g["status"].value_counts()
-        good = g[g["status"] != "diverged"]
+        good = usable(g)
         row = (f"{ctrl:<10} {len(g):>8} {counts.get('ok', 0):>7} {counts.get('diverged', 0):>8} "
                f"{counts.get('slack_cable', 0):>6} {counts.get('fk_not_converged', 0):>7}")
         row += "".join(f" {np.median(good[m]) if len(good) else float('nan'):>13.4g}"
                        for m in METRICS)
         lines.append(row)
-    lines.append("(medians over variants that did not diverge; errors in rad or rad/s by task)")
+    lines.append("(medians over the ok variants only: diverged, slack_cable and fk_not_converged "
+                 "variants are excluded; errors in rad or rad/s by task)")
     return "\n".join(lines)
 
 
@@ -100,11 +108,11 @@ def plots(df, out_dir: str | Path) -> list[Path]:
         others = [a for a in axes if a != "Hp" and df[a].nunique() <= 40] or []
         for other in others:
             def mean_ok(g):
-                ok = g[g["status"] != "diverged"]
+                ok = usable(g)
                 return np.log10(ok["rms_error"].mean()) if len(ok) else np.nan
 
             p = out / f"heatmap_{other}.png"
-            _grid_plot(mpc, "Hp", other, mean_ok, "MPC: log10 mean RMS error (diverged excluded)",
+            _grid_plot(mpc, "Hp", other, mean_ok, "MPC: log10 mean RMS error (flagged excluded)",
                        p, "viridis")
             written.append(p)
             p = out / f"stability_{other}.png"
@@ -114,14 +122,14 @@ def plots(df, out_dir: str | Path) -> list[Path]:
     if "payload.mass" in df.columns:
         fig, ax = plt.subplots(figsize=(6, 4))
         for ctrl, g in df.groupby("controller"):
-            ok = g[g["status"] != "diverged"]
+            ok = usable(g)
             bins = np.unique(np.quantile(g["payload.mass"], np.linspace(0, 1, 11)))
             idx = np.digitize(ok["payload.mass"], bins[1:-1])
             centers = [ok["payload.mass"][idx == i].mean() for i in range(len(bins) - 1)]
             means = [ok["rms_error"][idx == i].mean() for i in range(len(bins) - 1)]
             ax.plot(centers, means, "o-", label=ctrl)
         ax.set_xlabel("payload mass [kg]")
-        ax.set_ylabel("mean RMS error (not diverged)")
+        ax.set_ylabel("mean RMS error (ok variants)")
         ax.set_yscale("log")
         ax.legend()
         ax.set_title("MPC against PID across payload")
@@ -132,13 +140,13 @@ def plots(df, out_dir: str | Path) -> list[Path]:
         written.append(p)
     fig, ax = plt.subplots(figsize=(6, 4))
     for ctrl, g in df.groupby("controller"):
-        ok = g[g["status"] != "diverged"]
+        ok = usable(g)
         ax.scatter(ok["rms_error"], ok["rms_du"], s=4, alpha=0.5, label=ctrl)
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("RMS tracking error")
     ax.set_ylabel("RMS du [A]")
-    ax.set_title("Control smoothness against tracking")
+    ax.set_title("Control smoothness against tracking (ok variants)")
     ax.legend()
     fig.tight_layout()
     p = out / "smoothness.png"

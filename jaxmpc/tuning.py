@@ -697,16 +697,25 @@ def tune(
             lo, hi = hp_check
             hi = cfg.hp_max if hi is None else hi
             values_hp = np.arange(int(lo), int(hi) + 1, dtype=np.float64)
-            losses_hp = hp_sweep(cfg, batch, values_hp, loss, objective)
-            ib = int(np.argmin(losses_hp))
+            losses_hp, flags_hp = hp_sweep(cfg, batch, values_hp, loss, objective,
+                                           return_flags=True)
+            # The best integer H_p is never a flagged one (diverged, slack cable,
+            # FK not converged) unless every H_p is.
+            ib, all_flagged = best_unflagged(losses_hp, flags_hp)
             best_int = float(values_hp[ib])
             if lo <= hp_round <= hi:
                 l_round = float(losses_hp[int(hp_round - lo)])
+                f_round = bool(flags_hp[int(hp_round - lo)])
             else:
-                l_round = float(hp_sweep(cfg, batch, np.array([hp_round]), loss, objective)[0])
-            agree = l_round <= losses_hp[ib] + hp_tie_rtol * abs(losses_hp[ib])
-            check = dict(values=values_hp, losses=losses_hp, best=best_int, best_loss=float(losses_hp[ib]),
-                         rounded=hp_round, rounded_loss=l_round, agree=bool(agree))
+                l_r, f_r = hp_sweep(cfg, batch, np.array([hp_round]), loss, objective,
+                                    return_flags=True)
+                l_round, f_round = float(l_r[0]), bool(f_r[0])
+            agree = (l_round <= losses_hp[ib] + hp_tie_rtol * abs(losses_hp[ib])
+                     and (all_flagged or not f_round))
+            check = dict(values=values_hp, losses=losses_hp, flagged=flags_hp, best=best_int,
+                         best_loss=float(losses_hp[ib]), all_flagged=all_flagged,
+                         rounded=hp_round, rounded_loss=l_round, rounded_flagged=f_round,
+                         agree=bool(agree))
             if not agree:
                 hp_round = best_int
     return TuneResult(
@@ -722,26 +731,57 @@ def tune(
 # ------------------------------------------------------------------ evaluation
 
 
+def flagged(cfg: LoopConfig, m: rollout_mod.Metrics) -> jax.Array:
+    """True where a run carries a flag of `jaxmpc.sweep`'s status column:
+    diverged, slack_cable (min tension < 0) or fk_not_converged (FK residual
+    above cfg.fk_tolerance). A flagged run never wins a ranking."""
+    return m.diverged | (m.min_tension < 0) | (m.max_fk_residual > cfg.fk_tolerance)
+
+
 @functools.partial(jax.jit, static_argnames=("cfg", "weights", "objective"))
 def _hp_sweep(cfg, weights, objective, batch, hps):
     def at(hp):
-        losses, _, _ = jax.vmap(lambda sc: variant_loss(
+        losses, _, m = jax.vmap(lambda sc: variant_loss(
             cfg, sc._replace(mpc=sc.mpc._replace(Hp=hp.astype(sc.mpc.Hp.dtype))), weights))(batch)
-        return aggregate(losses, objective)
+        return aggregate(losses, objective), jnp.any(flagged(cfg, m))
 
     return jax.vmap(at)(hps)
 
 
 def hp_sweep(cfg: LoopConfig, batch: Scenario, hp_values, loss: LossWeights = LossWeights(),
-             objective: Objective = Objective()) -> np.ndarray:
+             objective: Objective = Objective(), *, return_flags: bool = False):
     """The objective at each horizon of hp_values (K,) over the batch, under vmap
-    (the exhaustive integer sweep that checks a tuned real H_p). Returns (K,)."""
+    (the exhaustive integer sweep that checks a tuned real H_p). Returns (K,);
+    with return_flags, also (K,) bool: some variant is `flagged` at that H_p."""
     if cfg.controller != "mpc":
         raise ValueError("controller: the H_p sweep needs controller 'mpc'")
     cfg = with_checkpoint(cfg.replace(traces=False), False)
     batch = as_batch(batch)
     hps = jnp.asarray(hp_values, batch.mpc.Hp.dtype)
-    return np.asarray(_hp_sweep(cfg, loss, objective, batch, hps), np.float64)
+    values, flags = _hp_sweep(cfg, loss, objective, batch, hps)
+    values = np.asarray(values, np.float64)
+    return (values, np.asarray(flags, bool)) if return_flags else values
+
+
+def best_unflagged(values, flags) -> tuple[int, bool]:
+    """(index of the smallest value among the unflagged entries, all_flagged).
+    When every entry is flagged, the smallest of all, with all_flagged True."""
+    values, flags = np.asarray(values, np.float64), np.asarray(flags, bool)
+    if flags.all():
+        return int(np.argmin(values)), True
+    return int(np.argmin(np.where(flags, np.inf, values))), False
+
+
+def best_horizon(hps, grid: dict, n_train: int, objective: Objective = Objective()):
+    """The best H_p of an `evaluate_hp_grid` result, as `run_tune_spec` picks it:
+    the objective over the tuning variants (the first n_train columns), among
+    the horizons where no tuning variant is flagged. Returns (H_p, index,
+    all_flagged)."""
+    sweep = np.asarray(jax.vmap(lambda l: aggregate(l, objective))(
+        jnp.asarray(grid["loss"][:, :n_train])))
+    flags = np.any(np.asarray(grid["flagged"])[:, :n_train], axis=1)
+    ib, all_flagged = best_unflagged(sweep, flags)
+    return float(np.asarray(hps)[ib]), ib, all_flagged
 
 
 @functools.partial(jax.jit, static_argnames=("cfg", "weights"))
@@ -755,7 +795,8 @@ def _evaluate(cfg, weights, batch, gains, hp):
         return dict(loss=loss, sse=m.sse, rms_error=jnp.mean(m.rms_error),
                     max_error=jnp.max(m.max_error), rms_current=jnp.mean(m.rms_current),
                     rms_du=jnp.mean(m.rms_du), overshoot=jnp.max(m.overshoot),
-                    settling_time=m.settling_time, diverged=div)
+                    settling_time=m.settling_time, diverged=div, min_tension=m.min_tension,
+                    max_fk_residual=m.max_fk_residual, flagged=flagged(cfg, m))
 
     return jax.vmap(one)(batch)
 
@@ -766,7 +807,7 @@ def evaluate(cfg: LoopConfig, batch: Scenario, *, gains: pid.PIDGains | None = N
 
     Returns dict of numpy arrays: loss, sse, rms_error (mean over joints),
     max_error, rms_current (mean), rms_du (mean), overshoot (max), settling_time,
-    diverged.
+    diverged, min_tension, max_fk_residual, flagged (see `flagged`).
     """
     cfg = with_checkpoint(cfg.replace(traces=False), False)
     batch = as_batch(batch)
@@ -1440,14 +1481,12 @@ def run_tune_spec(spec_path: str | Path, out_dir: str | Path, force: bool = Fals
     e = spec["evaluate"]
     if e["compare_mpc"]:
         # One vmapped grid over (H_p, variant): the best H_p by the objective on
-        # the tuning variants, then its metrics on every variant.
+        # the tuning variants among the horizons where none of them is flagged
+        # (diverged, slack cable, FK not converged), then its metrics on every variant.
         mcfg = cfg.replace(controller="mpc")
         hps = np.arange(e["hp_range"][0], e["hp_range"][1] + 1, dtype=np.float64)
         grid = evaluate_hp_grid(mcfg, both, hps, loss=loss)
-        sweep = np.asarray(jax.vmap(lambda l: aggregate(l, objective))(
-            jnp.asarray(grid["loss"][:, :n_train])))
-        ib = int(np.argmin(sweep))
-        best_hp = float(hps[ib])
+        best_hp, ib, mpc_all_flagged = best_horizon(hps, grid, n_train, objective)
         mpc_eval = {k: v[ib] for k, v in grid.items()}
     rows = []
     for i, r in enumerate(train_rows + hold_rows):
@@ -1462,7 +1501,8 @@ def run_tune_spec(spec_path: str | Path, out_dir: str | Path, force: bool = Fals
         if mpc_eval is not None:
             row.update(loss_mpc=float(mpc_eval["loss"][i]),
                        rms_error_mpc=float(mpc_eval["rms_error"][i]), mpc_hp=best_hp,
-                       diverged_mpc=bool(mpc_eval["diverged"][i]))
+                       diverged_mpc=bool(mpc_eval["diverged"][i]),
+                       flagged_mpc=bool(mpc_eval["flagged"][i]))
         rows.append(row)
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -1499,6 +1539,7 @@ def run_tune_spec(spec_path: str | Path, out_dir: str | Path, force: bool = Fals
         holdout_loss_start=meta["holdout_loss_start"], holdout_loss_tuned=meta["holdout_loss_tuned"],
         holdout_loss_mpc=None if mpc_eval is None else float(np.mean(mpc_eval["loss"][n_train:])),
         mpc_best_hp=None if mpc_eval is None else best_hp,
+        mpc_all_flagged=None if mpc_eval is None else mpc_all_flagged,
         checkpoint=t["checkpoint"] and "checkpoint" in {f.name for f in dataclasses.fields(LoopConfig)},
         compile_s=result.compile_time, tune_s=tune_time, rows=rows)
     summary_path.write_text(json.dumps(summary, indent=1))
