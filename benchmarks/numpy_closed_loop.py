@@ -7,7 +7,10 @@ iterations of forward kinematics, the model terms (52)-(55) with Kdot written
 out analytically, law (30) with the one-step-prediction d, the current limit,
 the RK4/RKMK plant (from plant_throughput.py) and the cable tensions.
 NumPy arrays carry the batch on their leading axis; there is no per-variant
-Python loop.
+Python loop. Every array is in the requested dtype (float32 or float64), so
+the baseline runs at the JAX run's precision; `simulate(..., record=True)`
+returns the per-step angles and currents for the equality check against
+`jaxmpc.rollout` (sweep_throughput.py).
 """
 
 from __future__ import annotations
@@ -40,10 +43,11 @@ def forward_kinematics(robot, theta, c, q, iterations=3):
 
 
 def terms(robot, mass, c, q, theta_dot):
-    """(M (B,6,6), h_N (B,6)) of eqs. (52)-(55)."""
+    """(M (B,6,6), h_N (B,6)) of eqs. (52)-(55), in robot.dtype."""
+    dt = robot.dtype
     R, ra, cv, rho, A = _kinematics(robot, robot.a_local, robot.b, c, q)
     rr = robot.r * rho
-    J = np.linalg.solve(A, np.eye(6)[None] * rr[:, None, :])
+    J = np.linalg.solve(A, np.eye(6, dtype=dt)[None] * rr[:, None, :])
     twist = np.einsum("bij,bj->bi", J, theta_dot)
     w = twist[:, 3:]
     ra_dot = np.cross(w[:, None, :], ra)
@@ -53,44 +57,50 @@ def terms(robot, mass, c, q, theta_dot):
     K = A / rr[..., None]
     K_dot = A_dot / rr[..., None] - A * (rho_dot / (rr * rho))[..., None]
     jdot_thetadot = -np.einsum("bij,bj->bi", J, np.einsum("bij,bj->bi", K_dot, twist))
-    Me = np.zeros((len(c), 6, 6))
+    Me = np.zeros((len(c), 6, 6), dt)
     Me[:, [0, 1, 2], [0, 1, 2]] = mass[:, None]
     Me[:, 3:, 3:] = np.einsum("bij,j,bkj->bik", R, robot.I, R)
     JtMe = np.einsum("bji,bjk->bik", J, Me)
-    M = np.einsum("bij,bjk->bik", JtMe, J) + robot.Ip * np.eye(6)
-    wg = np.zeros(6)
+    M = np.einsum("bij,bjk->bik", JtMe, J) + robot.Ip * np.eye(6, dtype=dt)
+    wg = np.zeros(6, dt)
     wg[2] = robot.g
     h = np.einsum("bij,bj->bi", JtMe, jdot_thetadot + wg) + robot.Kv * theta_dot
     del K
     return M, h
 
 
-def throughput(cfg, base, n: int, n_steps: int, seed: int = 0) -> float:
-    """Variant-steps per second of the NumPy closed loop over n variants."""
+def simulate(cfg, base, hp, model_mass, n_steps: int, dtype=np.float64, record: bool = False):
+    """The closed loop for len(hp) variants: H_p (B,) and the model's mass (B,) [kg].
+
+    Returns (variant-steps per second, None or dict(theta (T, B, 6), u (T, B, 6))
+    with theta the true pulley angles at t_k and u the current applied over
+    [t_k, t_k+1], as in `jaxmpc.rollout` Traces.y and Traces.u).
+    """
     import jax
 
     from jaxmpc import references
 
-    rng = np.random.default_rng(seed)
-    hp = rng.integers(4, 25, n).astype(np.float64)
+    dt = np.dtype(dtype).type
+    n = len(hp)
+    hp = np.asarray(hp, dt)
     p = jax.tree_util.tree_map(np.asarray, base.plant)
-    mass = float(p.mass) * (1 + rng.uniform(-0.2, 0.2, n))   # the model's mass
-    robot = NumpyCableRobot(p, np.full(n, float(p.mass)), np.float64)
+    mass = np.asarray(model_mass, dt)
+    robot = NumpyCableRobot(p, np.full(n, float(p.mass), dt), dt)
     ref = references.robot_joint_reference(base.model, base.reference, n_steps + 2, cfg.Ts)
-    ref_pos = np.asarray(ref.pos, np.float64)
-    Ts, Kt, umax = cfg.Ts, float(p.torque_constant), float(p.current_limit)
-    quantum = 2 * np.pi / float(base.sensor.counts_per_rev)
-    c = np.tile(np.asarray(base.reference.start, np.float64), (n, 1))
-    q = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
-    v, w = np.zeros((n, 3)), np.zeros((n, 3))
+    ref_pos = np.asarray(ref.pos, dt)
+    Ts, Kt, umax = dt(cfg.Ts), dt(p.torque_constant), dt(p.current_limit)
+    quantum = dt(2 * np.pi / float(base.sensor.counts_per_rev))
+    c = np.tile(np.asarray(base.reference.start, dt), (n, 1))
+    q = np.tile(np.asarray([1.0, 0.0, 0.0, 0.0], dt), (n, 1))
+    v, w = np.zeros((n, 3), dt), np.zeros((n, 3), dt)
     est_c, est_q = c.copy(), q.copy()
-    _, h_hold = terms(robot, np.full(n, float(p.mass)), c, q, np.zeros((n, 6)))
-    u_prev = h_hold / Kt
-    last = np.round(ref_pos[0] / quantum) * quantum * np.ones((n, 1))
+    _, _, _, rho0, _ = _kinematics(robot, robot.a_local, robot.b, c, q)
+    last = np.round(rho0 / robot.r / quantum) * quantum   # the first reading: at rest
     y_pred = last.copy()
     P1 = (3 * hp**2 + 3 * hp - 1) / 5
     P2 = 3 * hp * (hp + 1) / (2 * (2 * hp + 1))
     P3 = 1 - P2
+    rec_theta, rec_u = [], []
     t0 = time.perf_counter()
     for k in range(n_steps):
         _, _, _, rho, A = _kinematics(robot, robot.a_local, robot.b, c, q)
@@ -98,7 +108,7 @@ def throughput(cfg, base, n: int, n_steps: int, seed: int = 0) -> float:
         reading = np.round(theta / quantum) * quantum
         qd_m = (reading - last) / Ts
         last = reading
-        est_c, est_q = forward_kinematics(robot, reading, est_c, est_q)
+        est_c, est_q = forward_kinematics(robot, reading, est_c, est_q, cfg.fk_iterations)
         M, h = terms(robot, mass, est_c, est_q, qd_m)
         d = reading - y_pred
         r, dr = ref_pos[k + 1], ref_pos[k + 1] - ref_pos[k]
@@ -110,6 +120,26 @@ def throughput(cfg, base, n: int, n_steps: int, seed: int = 0) -> float:
         torque = Kt * u
         xdd = robot.accelerations(c, q, v, w, torque)         # for the cable tensions
         del xdd
-        c, q, v, w = robot.step((c, q, v, w), torque, Ts)
-        u_prev = u
-    return n * n_steps / (time.perf_counter() - t0)
+        if record:
+            rec_theta.append(theta)
+            rec_u.append(u)
+        c, q, v, w = robot.step((c, q, v, w), torque, cfg.Ts)
+    rate = n * n_steps / (time.perf_counter() - t0)
+    if u.dtype != np.dtype(dtype) or c.dtype != np.dtype(dtype):
+        raise TypeError(f"NumPy loop promoted to {u.dtype} / {c.dtype}; asked for {dtype}")
+    out = dict(theta=np.stack(rec_theta), u=np.stack(rec_u)) if record else None
+    return rate, out
+
+
+def variant_values(n: int, mass: float, seed: int = 0):
+    """The benchmark's n variants: H_p in 4..24 and +-20 % model mass error
+    (the same draws as sweep_throughput._batch)."""
+    rng = np.random.default_rng(seed)
+    hp = rng.integers(4, 25, n).astype(np.float64)
+    return hp, mass * (1 + rng.uniform(-0.2, 0.2, n))
+
+
+def throughput(cfg, base, n: int, n_steps: int, seed: int = 0, dtype=np.float64) -> float:
+    """Variant-steps per second of the NumPy closed loop over n variants."""
+    hp, mass = variant_values(n, float(np.asarray(base.plant.mass)), seed)
+    return simulate(cfg, base, hp, mass, n_steps, dtype)[0]

@@ -5,13 +5,19 @@ Prints, measured in one run on whatever device JAX sees:
   * variant-steps per second and per-step latency of `vmap(rollout)` at several
     batch sizes (compile excluded, median of repeats);
   * the speed-up over a per-variant Python loop of the same jitted rollout
-    without vmap, and over a plain NumPy closed loop (vectorised over the batch);
+    without vmap, and over a plain NumPy closed loop vectorised over the SAME
+    batch, in the SAME dtype, at every batch size (like for like);
+  * first, a check that the NumPy loop is the same closed loop: on a few
+    variants, in float64, its angles and currents equal `jaxmpc.rollout`'s
+    traces to NUMPY_THETA_TOL / NUMPY_U_TOL (the script stops otherwise);
   * how time grows with the variant count and with the horizon length;
   * the (measured or projected) time of the shipped 105k-variant robot sweep.
 
 Usage:
-  python benchmarks/sweep_throughput.py                   # CPU sizes
+  python benchmarks/sweep_throughput.py                   # CPU sizes, float32
+  python benchmarks/sweep_throughput.py --dtype float64
   python benchmarks/sweep_throughput.py --gpu             # GPU sizes (1e3 .. 1e6)
+  python benchmarks/sweep_throughput.py --batches 4 --duration 0.02 --loop-variants 2  # smoke
 """
 
 from __future__ import annotations
@@ -29,14 +35,30 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 
 from jaxmpc import rollout as ro  # noqa: E402
-from jaxmpc import sweep  # noqa: E402
+from jaxmpc import sweep, tuning  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)  # float64 for the check; the timed runs cast
+
+# NumPy against jaxmpc.rollout, float64, quantised encoders. The two compute the
+# same arithmetic in a different order (~1e-16 relative per operation), so the
+# true angles agree to ~1e-13 rad over 0.1 s and every encoder reading is the
+# same (a reading flips only if a true angle sits within ~1e-13 rad of a count
+# boundary; the check would then fail loudly, not pass quietly). The currents
+# then agree to the rounding of law (30): its 2/(P1 Ts^2) ~ 1e5 gain on
+# ~1e-16-relative differences of M and h.
+NUMPY_THETA_TOL = 1e-11  # [rad]; measured 2.8e-14 over 0.1 s
+NUMPY_U_TOL = 1e-9  # [A]; measured 2.4e-15
+CHECK_VARIANTS = 4
 
 
 def _batch(base: ro.Scenario, n: int, seed: int = 0) -> ro.Scenario:
-    """n variants: Hp in 4..24 and +-20 % end-effector mass error."""
-    rng = np.random.default_rng(seed)
-    hp = jnp.asarray(rng.integers(4, 25, n), base.mpc.Hp.dtype)
-    mass = jnp.asarray(1 + rng.uniform(-0.2, 0.2, n), base.model.mass.dtype) * base.model.mass
+    """n variants: Hp in 4..24 and +-20 % end-effector mass error (the draws of
+    numpy_closed_loop.variant_values)."""
+    import numpy_closed_loop as ncl
+
+    hp, mass = ncl.variant_values(n, float(np.asarray(base.model.mass)), seed)
+    hp = jnp.asarray(hp, base.mpc.Hp.dtype)
+    mass = jnp.asarray(mass, base.model.mass.dtype)
 
     def one(h, m):
         import dataclasses
@@ -57,24 +79,50 @@ def _median_time(f, *args, repeats: int = 3) -> float:
     return float(np.median(times))
 
 
+def check_numpy_equals_jax(cfg: ro.LoopConfig, n_variants: int = CHECK_VARIANTS,
+                           duration: float = 0.1) -> dict:
+    """Runs both closed loops in float64 on a few variants; raises on disagreement."""
+    import numpy_closed_loop as ncl
+
+    cfg = cfg.replace(duration=duration, traces=True)
+    base = tuning.cast(ro.default_scenario(cfg), jnp.float64)
+    sc = _batch(base, n_variants)
+    m = jax.jit(jax.vmap(partial(ro.rollout, cfg)))(sc)
+    hp, mass = ncl.variant_values(n_variants, float(np.asarray(base.model.mass)))
+    _, rec = ncl.simulate(cfg, base, hp, mass, cfg.n_steps, np.float64, record=True)
+    d_theta = float(np.max(np.abs(np.asarray(m.traces.y).transpose(1, 0, 2) - rec["theta"])))
+    d_u = float(np.max(np.abs(np.asarray(m.traces.u).transpose(1, 0, 2) - rec["u"])))
+    print(f"NumPy vs jaxmpc.rollout, float64, {n_variants} variants x {cfg.n_steps} steps: "
+          f"max |d theta| {d_theta:.2e} rad (tol {NUMPY_THETA_TOL:g}), max |d u| {d_u:.2e} A "
+          f"(tol {NUMPY_U_TOL:g})")
+    if not (d_theta <= NUMPY_THETA_TOL and d_u <= NUMPY_U_TOL):
+        raise SystemExit("the NumPy baseline is not the same closed loop: no comparison made")
+    return dict(theta=d_theta, u=d_u)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--gpu", action="store_true", help="GPU batch sizes")
     ap.add_argument("--batches", type=int, nargs="*")
     ap.add_argument("--duration", type=float, default=0.2, help="simulated seconds per variant")
     ap.add_argument("--loop-variants", type=int, default=8)
-    ap.add_argument("--numpy-variants", type=int, default=64)
+    ap.add_argument("--dtype", choices=("float32", "float64"), default="float32",
+                    help="dtype of the timed JAX and NumPy runs (the check is float64)")
+    ap.add_argument("--no-numpy", action="store_true", help="skip the NumPy baseline")
     args = ap.parse_args()
     batches = args.batches or ([1_000, 10_000, 100_000, 1_000_000] if args.gpu
                                else [16, 256, 2048])
     cfg = ro.LoopConfig(plant="cable_robot", task="position", controller="mpc",
                         duration=args.duration)
-    base = ro.default_scenario(cfg)
+    dtype = jnp.dtype(args.dtype)
+    if not args.no_numpy:
+        check_numpy_equals_jax(cfg)
+    base = tuning.cast(ro.default_scenario(cfg), dtype)
     steps = cfg.n_steps
     device = jax.devices()[0]
     print(f"device: {device.device_kind} ({device.platform}), jax {jax.__version__}, "
           f"{steps} steps of {cfg.Ts * 1e3:g} ms, substeps={base.plant.substeps}, "
-          f"fk_iterations={cfg.fk_iterations}, float32")
+          f"fk_iterations={cfg.fk_iterations}, {args.dtype} (JAX and NumPy)")
 
     run = jax.jit(jax.vmap(partial(ro.rollout, cfg)))
     rows = []
@@ -84,7 +132,12 @@ def main() -> None:
         jax.block_until_ready(run(sc))
         t_compile = time.perf_counter() - t_compile
         t = _median_time(run, sc)
-        rows.append((n, t, n * steps / t, t / steps * 1e6, t_compile))
+        np_rate = None
+        if not args.no_numpy:
+            import numpy_closed_loop as ncl
+
+            np_rate = ncl.throughput(cfg, base, n, steps, dtype=np.dtype(args.dtype))
+        rows.append((n, t, n * steps / t, t / steps * 1e6, t_compile, np_rate))
     best = max(r[2] for r in rows)
 
     # Per-variant loop without vmap: the same rollout jitted for one variant.
@@ -97,28 +150,15 @@ def main() -> None:
         jax.block_until_ready(single(it))
     loop_rate = args.loop_variants * steps / (time.perf_counter() - t)
 
-    numpy_rate = None
-    try:
-        import numpy_closed_loop as ncl
-
-        numpy_rate = ncl.throughput(cfg, base, args.numpy_variants, steps)
-        numpy_one = ncl.throughput(cfg, base, 1, min(steps, 50))
-    except ImportError as e:  # pragma: no cover - reported in the table
-        print(f"(NumPy baseline unavailable: {e})")
-
     print()
     print(f"{'variants':>10} {'wall [s]':>10} {'variant-steps/s':>16} {'step latency [us]':>18}"
-          f" {'compile [s]':>12}")
-    for n, t, rate, lat, tc in rows:
-        print(f"{n:>10} {t:>10.3f} {rate:>16.3e} {lat:>18.1f} {tc:>12.1f}")
+          f" {'compile [s]':>12} {'NumPy same batch':>17} {'JAX / NumPy':>12}")
+    for n, t, rate, lat, tc, np_rate in rows:
+        npc = f"{np_rate:>17.3e} {rate / np_rate:>11.1f}x" if np_rate else f"{'-':>17} {'-':>12}"
+        print(f"{n:>10} {t:>10.3f} {rate:>16.3e} {lat:>18.1f} {tc:>12.1f} {npc}")
     print()
     print(f"per-variant jitted loop (no vmap): {loop_rate:.3e} variant-steps/s; "
           f"vmap best / loop = {best / loop_rate:.1f}x")
-    if numpy_rate is not None:
-        print(f"plain NumPy closed loop, vectorised over {args.numpy_variants} variants: "
-              f"{numpy_rate:.3e} variant-steps/s; vmap best / NumPy = {best / numpy_rate:.1f}x")
-        print(f"plain NumPy closed loop, one variant at a time (a per-variant loop): "
-              f"{numpy_one:.3e} variant-steps/s; vmap best / NumPy loop = {best / numpy_one:.1f}x")
 
     # Horizon length: Hp is data for the closed form, so cost should not depend on it.
     print()
