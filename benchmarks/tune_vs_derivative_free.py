@@ -6,11 +6,14 @@ the same objective: the mean over payload variants (0, 0.1, 0.2, 0.3 kg) of
 the paper's criterion, Metrics.sse (with the divergence penalty of
 `jaxmpc.tuning`). float32, quantised encoders. In one process:
 
-  * gradient: `jaxmpc.tuning.tune`, Adam (lr 0.3 in log-gain units; 0.1 is
-    reported too) with clip_by_global_norm(1) and the divergence guard, one
-    start;
+  * gradient: `jaxmpc.tuning.tune`, Adam with clip_by_global_norm(1) and the
+    divergence guard, one start, at EVERY learning rate in --lrs (log-gain
+    units); each one is reported, and the goal is judged per learning rate;
   * Nelder-Mead: scipy.optimize.minimize(method="Nelder-Mead", adaptive=True)
-    on the jitted forward objective, stopped at a wall-clock budget;
+    on the jitted forward objective, stopped at a wall-clock budget, from an
+    initial simplex x0 + --nm-step * e_i: the same step in every log-gain
+    (scipy's default, 5 % of each coordinate, would step log-gains of
+    different magnitude by different amounts);
   * random search: uniform log-gains within a factor 10 of the start, one
     sequential evaluation at a time (the same compiled objective), with the
     same wall-clock budget as Nelder-Mead.
@@ -19,9 +22,12 @@ The rollout is kept short so that the benchmark fits in ~5 minutes on two CPU
 cores: a 0.15 m vertical quintic in 0.35 s (peak 0.8 m/s, 7 m/s^2, below g so
 the cables could stay taut), simulated for 0.5 s (250 steps). Wall times
 exclude compilation, which is reported separately (the gradient's compile is
-the largest single cost).
+the largest single cost). Every method's clock starts at the start of its
+first evaluation: the gradient program is compiled by a warm-up call first,
+so the first gradient evaluation is timed like Nelder-Mead's first rollout.
 
 Run:  python benchmarks/tune_vs_derivative_free.py [--budget 45] [--steps 40]
+Smoke: python benchmarks/tune_vs_derivative_free.py --budget 2 --steps 2 --duration 0.05 --lrs 0.3
 """
 
 from __future__ import annotations
@@ -59,10 +65,11 @@ def main(argv=None):
     ap.add_argument("--budget", type=float, default=45.0,
                     help="wall-clock budget of Nelder-Mead and of random search [s]")
     ap.add_argument("--steps", type=int, default=40, help="gradient steps")
-    ap.add_argument("--lr", type=float, default=0.3, help="Adam's learning rate (log-gain units)")
-    ap.add_argument("--extra-lr", type=float, nargs="*", default=[0.1],
-                    help="also report gradient runs at these learning rates (no recompile: "
-                         "the learning rate is data in the optax state)")
+    ap.add_argument("--lrs", type=float, nargs="+", default=[0.03, 0.1, 0.3, 1.0],
+                    help="Adam's learning rates (log-gain units), every one run and reported "
+                         "(no recompile: the learning rate is data in the optax state)")
+    ap.add_argument("--nm-step", type=float, default=0.5,
+                    help="Nelder-Mead's initial simplex step, the same in every log-gain")
     ap.add_argument("--duration", type=float, default=0.5, help="simulated time [s]")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=None, help="write the results here")
@@ -114,10 +121,11 @@ def main(argv=None):
 
     # --- Nelder-Mead
     f, nm = traced(args.budget)
+    simplex = np.vstack([x0, x0 + args.nm_step * np.eye(x0.size)])
     try:
         scipy.optimize.minimize(f, x0, method="Nelder-Mead",
                                 options=dict(maxfev=10**9, maxiter=10**9, adaptive=True,
-                                             xatol=0.0, fatol=0.0))
+                                             xatol=0.0, fatol=0.0, initial_simplex=simplex))
     except _Budget:
         pass
     nm_wall = nm["t"][-1]
@@ -134,32 +142,38 @@ def main(argv=None):
     rs_wall = rs["t"][-1]
     print(f"random search: {rs['n']} evaluations in {rs_wall:.1f} s, best {rs['best'][-1]:.6g}")
 
-    # --- gradient tuning (the main learning rate first, then the extra ones)
+    # --- gradient tuning at every learning rate. A warm-up call compiles the
+    # step (the learning rate is data, so every later run is a cache hit); in
+    # the timed runs, TuneResult.compile_time is then the first evaluation's
+    # own time, and the clock starts at the start of that first evaluation.
+    t = time.perf_counter()
+    tuning.tune(cfg, batch, tunable=names, steps=0, starts=1, seed=args.seed,
+                learning_rate=args.lrs[0], clip_norm=1.0)
+    grad_compile = time.perf_counter() - t
+    print(f"gradient step compiled in {grad_compile:.1f} s (warm-up, not timed)")
     runs = {}
-    for lr in [args.lr] + [x for x in args.extra_lr if x != args.lr]:
+    for lr in dict.fromkeys(args.lrs):
         res = tuning.tune(cfg, batch, tunable=names, steps=args.steps, starts=1, seed=args.seed,
                           learning_rate=lr, clip_norm=1.0)
-        runs[lr] = res
-        print(f"gradient (lr {lr:g}): {args.steps} steps in {res.times[-1]:.1f} s "
-              f"(+{res.compile_time:.1f} s compile), best {np.min(res.history):.6g}; "
+        times = res.compile_time + res.times  # from the start of the first evaluation
+        runs[lr] = (res, times)
+        print(f"gradient (lr {lr:g}): {args.steps} steps in {times[-1]:.1f} s "
+              f"(first evaluation {res.compile_time:.2f} s), best {np.min(res.history):.6g}; "
               f"rejected {int(res.rejected_steps[0])}, skipped {int(res.skipped_steps[0])}")
         assert np.isclose(res.initial_loss, f0, rtol=1e-5), (res.initial_loss, f0)
-    res = runs[args.lr]
-    g_best = np.minimum.accumulate(res.history[:, 0])
-    g_times = res.times
 
     df_best = min(nm["best"][-1], rs["best"][-1])
     df_wall = nm_wall  # random search used the same budget
-    t_hit = _time_to(g_times, g_best, df_best)
     rows = []
-    for lr, r in runs.items():
+    for lr, (r, times) in runs.items():
         b = np.minimum.accumulate(r.history[:, 0])
         rows.append(dict(method=f"gradient (adam, lr {lr:g})", evals=f"{args.steps + 1} grads",
-                         compile_s=r.compile_time, wall_s=r.times[-1], final_loss=b[-1],
-                         t_to_nm=_time_to(r.times, b, nm["best"][-1]),
-                         t_to_rs=_time_to(r.times, b, rs["best"][-1])))
+                         compile_s=grad_compile, wall_s=times[-1], final_loss=b[-1],
+                         t_to_nm=_time_to(times, b, nm["best"][-1]),
+                         t_to_rs=_time_to(times, b, rs["best"][-1])))
     rows += [
-        dict(method="Nelder-Mead", evals=f"{nm['n']} fwd", compile_s=fwd_compile, wall_s=nm_wall,
+        dict(method=f"Nelder-Mead (step {args.nm_step:g})", evals=f"{nm['n']} fwd",
+             compile_s=fwd_compile, wall_s=nm_wall,
              final_loss=nm["best"][-1], t_to_nm=nm_wall,
              t_to_rs=_time_to(nm["t"], nm["best"], rs["best"][-1])),
         dict(method="random search", evals=f"{rs['n']} fwd", compile_s=0.0, wall_s=rs_wall,
@@ -167,27 +181,38 @@ def main(argv=None):
              t_to_rs=rs_wall),
     ]
     print()
-    print("final loss against wall time (compile excluded; t_to_X = time to reach X's final loss)")
+    print("final loss against wall time (compile excluded, clocks from each method's first "
+          "evaluation; t_to_X = time to reach X's final loss)")
     print(tuning.format_table(rows))
     marks = [m for m in (0.5, 1, 2, 5, 10, 20, 30, 45, 60, 90, 120) if m <= max(df_wall, 1.0)]
-    curve = [dict(t_s=m, **{f"gradient_lr{lr:g}": _best_at(r.times, np.minimum.accumulate(
-        r.history[:, 0]), m) for lr, r in runs.items()},
+    curve = [dict(t_s=m, **{f"gradient_lr{lr:g}": _best_at(times, np.minimum.accumulate(
+        r.history[:, 0]), m) for lr, (r, times) in runs.items()},
                   nelder_mead=_best_at(nm["t"], nm["best"], m),
                   random_search=_best_at(rs["t"], rs["best"], m)) for m in marks]
     print()
     print("best loss so far at wall time t (nan: no evaluation finished yet)")
     print(tuning.format_table(curve))
-    ok = np.isfinite(t_hit) and t_hit <= 0.1 * df_wall
     print()
-    print(f"goal: gradient (lr {args.lr:g}) reaches the best derivative-free loss {df_best:.6g} within 1/10 of its "
-          f"wall time ({0.1 * df_wall:.1f} s): {'MET' if ok else 'NOT MET'} "
-          f"(reached at {t_hit:.2f} s)")
+    goal = {}
+    for lr, (r, times) in runs.items():
+        t_hit = _time_to(times, np.minimum.accumulate(r.history[:, 0]), df_best)
+        goal[lr] = dict(met=bool(np.isfinite(t_hit) and t_hit <= 0.1 * df_wall), t_hit=t_hit)
+        print(f"goal at lr {lr:g}: reach the best derivative-free loss {df_best:.6g} within 1/10 "
+              f"of its wall time ({0.1 * df_wall:.1f} s): "
+              f"{'MET' if goal[lr]['met'] else 'NOT MET'} (reached at {t_hit:.2f} s)")
+    n_met = sum(g["met"] for g in goal.values())
+    print(f"goal met at {n_met} of the {len(goal)} learning rates tried "
+          f"({', '.join(f'{lr:g}' for lr in goal)})")
+    res = runs[args.lrs[0]][0]
+    ok = n_met > 0
+    t_hit = {f"{lr:g}": g["t_hit"] for lr, g in goal.items()}
     total = time.perf_counter() - t_all
     print(f"total benchmark time {total:.0f} s (JAX {jax.__version__}, "
           f"{jax.devices()[0].platform}, {jax.local_device_count()} device)")
     if args.json:
         with open(args.json, "w") as fh:
-            json.dump(dict(rows=rows, curve=curve, goal_met=bool(ok), t_hit=t_hit,
+            json.dump(dict(rows=rows, curve=curve, goal_met_any=bool(ok), t_hit=t_hit,
+                           goal={f"{lr:g}": g for lr, g in goal.items()},
                            df_best=df_best, total_s=total,
                            gains={k: np.asarray(v).tolist()
                                   for k, v in res.gains._asdict().items()}), fh, indent=1)
