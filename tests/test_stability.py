@@ -1,8 +1,9 @@
 """The closed-loop linearisation (jaxmpc.stability), float64.
 
-Fast cases run on the pendulum (its loop compiles in a few seconds). The robot
-cases compile the cable robot's Jacobian (~45-75 s of CPU compile each) and
-are opt-in with JAXMPC_SLOW=1.
+Fast cases run on the pendulum (its loop compiles in a few seconds). One
+robot case runs in the default suite with XLA's optimisation turned down
+(`tests/fastjit.py`: the Jacobian compiles in ~15-40 s instead of ~55 s);
+the other robot case (full optimisation) is opt-in with JAXMPC_SLOW=1.
 
 The reference-preview laws themselves are checked in tests/test_mpc.py:
 `test_preview_laws_are_lstsq_minimisers` (the preview laws equal the numpy

@@ -555,7 +555,8 @@ def rk4_step(model: mjx.Model, d: mjx.Data) -> mjx.Data:
     which keeps the orientation 4th order. This is what MuJoCo C 4.0.1 does:
     the same stages evaluated with C's mj_forward reproduce `mujoco.mj_step`
     bit for bit, and on mjx.forward they agree with it to ~1e-16 per step
-    (tests/test_mjx.py checks 1 s trajectories to 1e-11). MJX 3.17's own
+    (tests/test_mjx.py checks 1 s trajectories to 4.4e-15 in qpos: close, not
+    bit for bit). MJX 3.17's own
     `mjx.step` skips the dexp^-1 term, which makes its orientation only 2nd
     order (its one-step error drops 4x, not 16x, when h halves), so it
     drifts from MuJoCo C by ~1e-8 over a second of the robot's motion at
