@@ -28,6 +28,11 @@ def load(results: str | Path):
     return pd.read_parquet(path)
 
 
+def usable(df):
+    """The rows whose status is "ok" (not diverged, no slack cable, FK converged)."""
+    return df[df["status"] == "ok"]
+
+
 def gains_used(folder: str | Path) -> str:
     """Which gains the controllers of a results folder ran with ('' if unknown)."""
     try:
@@ -45,14 +50,14 @@ def summary(df, gains: str = "") -> str:
     lines.append(header)
     for ctrl, g in df.groupby("controller", sort=True):
         counts = g["status"].value_counts()
-        good = g[g["status"] == "ok"]
+        good = usable(g)
         row = (f"{ctrl:<10} {len(g):>8} {counts.get('ok', 0):>7} {counts.get('diverged', 0):>8} "
                f"{counts.get('slack_cable', 0):>6} {counts.get('fk_not_converged', 0):>7}")
         row += "".join(f" {np.median(good[m]) if len(good) else float('nan'):>13.4g}"
                        for m in METRICS)
         lines.append(row)
-    lines.append("(medians over variants with status ok: flagged variants are counted, not "
-                 "averaged in; errors in rad or rad/s by task)")
+    lines.append("(medians over the ok variants only: diverged, slack_cable and fk_not_converged "
+                 "variants are counted and excluded; errors in rad or rad/s by task)")
     if gains:
         lines.append(f"gains: {gains}")
     return "\n".join(lines)
@@ -66,4 +71,4 @@ def report(results: str | Path, out_dir: str | Path | None = None) -> tuple[str,
     return summary(df, gains), plots(df, out_dir or base / "plots", gains)
 
 
-__all__ = ["gains_used", "load", "report", "summary"]
+__all__ = ["METRICS", "gains_used", "load", "plots", "report", "summary", "usable"]

@@ -22,7 +22,9 @@ Axis names:
   sensor.noise_std           angle noise [rad]
   disturbance, reference,    static axes (grid only; each value compiles its own loop):
   servo_rate_hz              "prediction"/"parallel", "linear"/"preview", control rate [Hz]
-The relative fields of each plant are `registry.get(plant).relative_fields`.
+The relative fields of each plant are `registry.get(plant).relative_fields`. A relative
+error scales exactly its one field; nothing is clamped, so a combination may leave the
+physical range (a pendulum's pivot inertia below m l_c^2, say): the ODE stays defined.
 
 Row order (deterministic in the spec): static grid axes outermost, then the other
 grid axes (last fastest), then `samples` repeats. So every static group is one
@@ -286,7 +288,7 @@ def _scaled(kind: registry.PlantKind, p: Any, values: Mapping[str, Any], prefix:
         if name.startswith(prefix) and name[len(prefix):] in kind.relative_fields:
             attr = kind.relative_fields[name[len(prefix):]]
             changes[attr] = getattr(p, attr) * (1 + v)
-    return kind.consistent(dataclasses.replace(p, **changes)) if changes else p
+    return dataclasses.replace(p, **changes)
 
 
 def with_payload(plant: str, p: Any, mass, inertia=0.0) -> Any:

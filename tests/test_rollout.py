@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxmpc import cable_robot, control, pid, sensors
+from jaxmpc import cable_robot, pid, sensors
 from jaxmpc import rollout as ro
 
 # Central differences of a smooth float64 loss with step 1e-6 relative: truncation

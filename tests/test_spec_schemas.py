@@ -22,7 +22,7 @@ from hypothesis import strategies as st
 from jaxmpc import reproduce, rollout, stability, sweep, tuning
 from jaxmpc.io import gains as gains_io
 from jaxmpc.io import params as params_io
-from jaxmpc.io.schema import (REQUIRED, Choice, Either, Flag, ListOf, Name, Number, SpecError,
+from jaxmpc.io.schema import (REQUIRED, Choice, Either, Flag, ListOf, Number, SpecError,
                               Table, Text, nested)
 from jaxmpc.io.toml import parse_toml
 

@@ -49,8 +49,6 @@ class PlantKind(NamedTuple):
       add_payload: (params, mass [kg], inertia [kg m^2]) -> params with the payload.
       relative_fields: {axis suffix: parameter attribute} that a relative
         model/plant error may scale (e.g. "inertia" -> "inertia_diag").
-      consistent: (params) -> params kept physical after scaling (the pendulum's
-        pivot inertia never below m l_c^2, the parallel-axis floor).
       paper_horizon: (reference, task) -> the paper's H_p.
     """
 
@@ -64,7 +62,6 @@ class PlantKind(NamedTuple):
     model_terms: Callable
     add_payload: Callable
     relative_fields: dict
-    consistent: Callable
     paper_horizon: Callable
 
     def defaults(self) -> tuple[Any, Any]:
@@ -110,8 +107,6 @@ PENDULUM = PlantKind(
     add_payload=_pendulum_payload,
     relative_fields={f: f for f in ("mass", "com_distance", "inertia_pivot", "rotor_inertia",
                                     "torque_constant", "viscous_friction", "coulomb_friction")},
-    consistent=lambda p: dataclasses.replace(
-        p, inertia_pivot=jnp.maximum(p.inertia_pivot, p.mass * p.com_distance**2)),
     paper_horizon=lambda e, task: e.horizon_velocity,
 )
 
@@ -151,7 +146,6 @@ CABLE_ROBOT = PlantKind(
     relative_fields={"mass": "mass", "inertia": "inertia_diag", "pulley_radius": "pulley_radius",
                      "pulley_inertia": "pulley_inertia", "viscous_friction": "viscous_friction",
                      "torque_constant": "torque_constant"},
-    consistent=lambda p: p,
     paper_horizon=lambda traj, task: (traj.horizon_velocity if task == "velocity"
                                       else traj.horizon_position),
 )

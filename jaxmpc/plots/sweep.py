@@ -73,7 +73,7 @@ def plots(df, out_dir: str | Path, gains: str = "") -> list[Path]:
         others = [a for a in axes if a != "Hp" and df[a].nunique() <= 40] or []
         for other in others:
             def mean_ok(g):
-                ok = g[g["status"] == "ok"]
+                ok = g[g["status"] == "ok"]  # flagged variants never enter a mean
                 return np.log10(ok["rms_error"].mean()) if len(ok) else np.nan
 
             p = out / f"heatmap_{other}.png"
@@ -87,7 +87,7 @@ def plots(df, out_dir: str | Path, gains: str = "") -> list[Path]:
     if "payload.mass" in df.columns:
         fig, ax = plt.subplots(figsize=(6, 4))
         for ctrl, g in df.groupby("controller"):
-            ok = g[g["status"] == "ok"]
+            ok = g[g["status"] == "ok"]  # flagged variants never enter a mean
             bins = np.unique(np.quantile(g["payload.mass"], np.linspace(0, 1, 11)))
             idx = np.digitize(ok["payload.mass"], bins[1:-1])
             centers = [ok["payload.mass"][idx == i].mean() for i in range(len(bins) - 1)]
@@ -105,7 +105,7 @@ def plots(df, out_dir: str | Path, gains: str = "") -> list[Path]:
         written.append(p)
     fig, ax = plt.subplots(figsize=(6, 4))
     for ctrl, g in df.groupby("controller"):
-        ok = g[g["status"] == "ok"]
+        ok = g[g["status"] == "ok"]  # flagged variants never enter a mean
         ax.scatter(ok["rms_error"], ok["rms_du"], s=4, alpha=0.5, label=ctrl)
     ax.set_xscale("log")
     ax.set_yscale("log")

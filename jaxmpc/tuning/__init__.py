@@ -83,8 +83,9 @@ Example:
 """
 
 from jaxmpc.io.gains import read_gains as load_gains
-from jaxmpc.tuning.evaluate import (MISMATCH_FIELDS, as_batch, evaluate, evaluate_hp_grid, hp_sweep,
-                                    make_variants, variants_from_spec)
+from jaxmpc.tuning.evaluate import (MISMATCH_FIELDS, as_batch, best_horizon, best_unflagged,
+                                    evaluate, evaluate_hp_grid, flagged, hp_sweep, make_variants,
+                                    variants_from_spec)
 from jaxmpc.tuning.objective import (aggregate, initial_parameters, objective_and_grad,
                                      objective_value, parameters_to_controls, variant_loss)
 from jaxmpc.tuning.optimize import TrainState, TuneResult, tune
@@ -97,7 +98,8 @@ from jaxmpc.tuning.spec import TuneSpec, load_spec
 __all__ = [
     "GAIN_NAMES", "Layout", "LossWeights", "MISMATCH_FIELDS", "OBJECTIVES", "Objective",
     "OptimizerSpec", "SCHEDULES", "Setup", "TUNABLE", "TrainState", "TuneResult", "TuneSpec",
-    "add_tune_arguments", "aggregate", "as_batch", "evaluate", "evaluate_hp_grid",
+    "add_tune_arguments", "aggregate", "as_batch", "best_horizon", "best_unflagged", "evaluate",
+    "evaluate_hp_grid", "flagged",
     "format_table", "hp_sweep", "initial_parameters", "load_gains", "load_spec", "main_tune",
     "make_variants", "objective_and_grad", "objective_value", "parameters_to_controls",
     "result_gains", "run_tune_spec", "tune", "variant_loss", "variants_from_spec",

@@ -33,26 +33,57 @@ def as_batch(scenario: Scenario) -> Scenario:
     return jax.tree_util.tree_map(lambda x: jnp.asarray(x)[None], scenario)
 
 
+def flagged(cfg: LoopConfig, m: rollout_mod.Metrics) -> jax.Array:
+    """True where a run carries a flag of `jaxmpc.sweep`'s status column:
+    diverged, slack_cable (min tension < 0) or fk_not_converged (FK residual
+    above cfg.fk_tolerance). A flagged run never wins a ranking."""
+    return m.diverged | (m.min_tension < 0) | (m.max_fk_residual > cfg.fk_tolerance)
+
+
 @functools.partial(jax.jit, static_argnames=("cfg", "weights", "objective"))
 def _hp_sweep(cfg, weights, objective, batch, hps):
     def at(hp):
-        losses, _, _ = jax.vmap(lambda sc: variant_loss(
+        losses, _, m = jax.vmap(lambda sc: variant_loss(
             cfg, sc._replace(mpc=sc.mpc._replace(Hp=hp.astype(sc.mpc.Hp.dtype))), weights))(batch)
-        return aggregate(losses, objective)
+        return aggregate(losses, objective), jnp.any(flagged(cfg, m))
 
     return jax.vmap(at)(hps)
 
 
 def hp_sweep(cfg: LoopConfig, batch: Scenario, hp_values, loss: LossWeights = LossWeights(),
-             objective: Objective = Objective()) -> np.ndarray:
+             objective: Objective = Objective(), *, return_flags: bool = False):
     """The objective at each horizon of hp_values (K,) over the batch, under vmap
-    (the exhaustive integer sweep that checks a tuned real H_p). Returns (K,)."""
+    (the exhaustive integer sweep that checks a tuned real H_p). Returns (K,);
+    with return_flags, also (K,) bool: some variant is `flagged` at that H_p."""
     if cfg.controller != "mpc":
         raise ValueError("controller: the H_p sweep needs controller 'mpc'")
     cfg = cfg.replace(traces=False, checkpoint=False)
     batch = as_batch(batch)
     hps = jnp.asarray(hp_values, batch.mpc.Hp.dtype)
-    return np.asarray(_hp_sweep(cfg, loss, objective, batch, hps), np.float64)
+    values, flags = _hp_sweep(cfg, loss, objective, batch, hps)
+    values = np.asarray(values, np.float64)
+    return (values, np.asarray(flags, bool)) if return_flags else values
+
+
+def best_unflagged(values, flags) -> tuple[int, bool]:
+    """(index of the smallest value among the unflagged entries, all_flagged).
+    When every entry is flagged, the smallest of all, with all_flagged True."""
+    values, flags = np.asarray(values, np.float64), np.asarray(flags, bool)
+    if flags.all():
+        return int(np.argmin(values)), True
+    return int(np.argmin(np.where(flags, np.inf, values))), False
+
+
+def best_horizon(hps, grid: dict, n_train: int, objective: Objective = Objective()):
+    """The best H_p of an `evaluate_hp_grid` result, as `run_tune_spec` picks it:
+    the objective over the tuning variants (the first n_train columns), among
+    the horizons where no tuning variant is flagged. Returns (H_p, index,
+    all_flagged)."""
+    scores = np.asarray(jax.vmap(lambda losses: aggregate(losses, objective))(
+        jnp.asarray(grid["loss"][:, :n_train])))
+    flags = np.any(np.asarray(grid["flagged"])[:, :n_train], axis=1)
+    ib, all_flagged = best_unflagged(scores, flags)
+    return float(np.asarray(hps)[ib]), ib, all_flagged
 
 
 @functools.partial(jax.jit, static_argnames=("cfg", "weights"))
@@ -66,7 +97,8 @@ def _evaluate(cfg, weights, batch, gains, hp):
         return dict(loss=loss, sse=m.sse, rms_error=jnp.mean(m.rms_error),
                     max_error=jnp.max(m.max_error), rms_current=jnp.mean(m.rms_current),
                     rms_du=jnp.mean(m.rms_du), overshoot=jnp.max(m.overshoot),
-                    settling_time=m.settling_time, min_tension=m.min_tension, diverged=div)
+                    settling_time=m.settling_time, diverged=div, min_tension=m.min_tension,
+                    max_fk_residual=m.max_fk_residual, flagged=flagged(cfg, m))
 
     return jax.vmap(one)(batch)
 
@@ -77,7 +109,7 @@ def evaluate(cfg: LoopConfig, batch: Scenario, *, gains: pid.PIDGains | None = N
 
     Returns dict of numpy arrays: loss, sse, rms_error (mean over joints),
     max_error, rms_current (mean), rms_du (mean), overshoot (max), settling_time,
-    diverged.
+    diverged, min_tension, max_fk_residual, flagged (see `flagged`).
     """
     cfg = cfg.replace(traces=False, checkpoint=False)
     batch = as_batch(batch)

@@ -15,7 +15,7 @@ import optax
 from jaxmpc import pid
 from jaxmpc.core.pytree import all_finite, cast
 from jaxmpc.rollout import LoopConfig, Scenario
-from jaxmpc.tuning.evaluate import as_batch, hp_sweep
+from jaxmpc.tuning.evaluate import as_batch, best_unflagged, hp_sweep
 from jaxmpc.tuning.objective import initial_parameters, objective_and_grad, parameters_to_controls
 from jaxmpc.tuning.settings import (DTYPES, SCHEDULES, TUNABLE, Layout, LossWeights, Objective,
                                     OptimizerSpec, Setup)
@@ -329,16 +329,25 @@ def tune(
             lo, hi = hp_check
             hi = cfg.hp_max if hi is None else hi
             values_hp = np.arange(int(lo), int(hi) + 1, dtype=np.float64)
-            losses_hp = hp_sweep(cfg, batch, values_hp, loss, objective)
-            ib = int(np.argmin(losses_hp))
+            losses_hp, flags_hp = hp_sweep(cfg, batch, values_hp, loss, objective,
+                                           return_flags=True)
+            # The best integer H_p is never a flagged one (diverged, slack cable,
+            # FK not converged) unless every H_p is.
+            ib, all_flagged = best_unflagged(losses_hp, flags_hp)
             best_int = float(values_hp[ib])
             if lo <= hp_round <= hi:
                 l_round = float(losses_hp[int(hp_round - lo)])
+                f_round = bool(flags_hp[int(hp_round - lo)])
             else:
-                l_round = float(hp_sweep(cfg, batch, np.array([hp_round]), loss, objective)[0])
-            agree = l_round <= losses_hp[ib] + hp_tie_rtol * abs(losses_hp[ib])
-            check = dict(values=values_hp, losses=losses_hp, best=best_int, best_loss=float(losses_hp[ib]),
-                         rounded=hp_round, rounded_loss=l_round, agree=bool(agree))
+                l_r, f_r = hp_sweep(cfg, batch, np.array([hp_round]), loss, objective,
+                                    return_flags=True)
+                l_round, f_round = float(l_r[0]), bool(f_r[0])
+            agree = (l_round <= losses_hp[ib] + hp_tie_rtol * abs(losses_hp[ib])
+                     and (all_flagged or not f_round))
+            check = dict(values=values_hp, losses=losses_hp, flagged=flags_hp, best=best_int,
+                         best_loss=float(losses_hp[ib]), all_flagged=all_flagged,
+                         rounded=hp_round, rounded_loss=l_round, rounded_flagged=f_round,
+                         agree=bool(agree))
             if not agree:
                 hp_round = best_int
     return TuneResult(

@@ -23,8 +23,8 @@ from jaxmpc import rollout as rollout_mod
 from jaxmpc.core.pytree import cast, concatenate
 from jaxmpc.io.gains import Gains, write_gains
 from jaxmpc.io.results import write_json
-from jaxmpc.tuning.evaluate import evaluate, evaluate_hp_grid, variants_from_spec
-from jaxmpc.tuning.objective import aggregate
+from jaxmpc.tuning.evaluate import (best_horizon, evaluate, evaluate_hp_grid,
+                                    variants_from_spec)
 from jaxmpc.tuning.optimize import TuneResult, tune
 from jaxmpc.tuning.settings import LossWeights, Objective
 from jaxmpc.tuning.spec import TuneSpec, load_spec
@@ -88,19 +88,13 @@ def _base(spec: TuneSpec, dtype):
 
 
 def _mpc_comparison(spec, cfg, both, n_train, loss, objective):
-    """The closed-form MPC at its best integer H_p on the tuning variants (flagged
-    variants never pick the winner), evaluated on every variant."""
+    """The closed-form MPC at its best integer H_p on the tuning variants (a flagged
+    variant never picks the winner: `best_horizon`), evaluated on every variant."""
     e = spec["evaluate"]
-    mcfg = cfg.replace(controller="mpc")
     hps = np.arange(e["hp_range"][0], e["hp_range"][1] + 1, dtype=np.float64)
-    grid = evaluate_hp_grid(mcfg, both, hps, loss=loss)
-    scores = np.asarray(jax.vmap(lambda losses: aggregate(losses, objective))(
-        jnp.asarray(grid["loss"][:, :n_train])))
-    clean = ~np.any(grid["diverged"][:, :n_train] | (grid["min_tension"][:, :n_train] < 0), axis=1)
-    if not np.any(clean):
-        return None, None
-    ib = int(np.argmin(np.where(clean, scores, np.inf)))
-    return float(hps[ib]), {k: v[ib] for k, v in grid.items()}
+    grid = evaluate_hp_grid(cfg.replace(controller="mpc"), both, hps, loss=loss)
+    best_hp, ib, _ = best_horizon(hps, grid, n_train, objective)
+    return best_hp, {k: v[ib] for k, v in grid.items()}
 
 
 def run_tune_spec(spec_path: str | Path, out_dir: str | Path | None = None, force: bool = False,
@@ -181,7 +175,8 @@ def run_tune_spec(spec_path: str | Path, out_dir: str | Path | None = None, forc
         if mpc_eval is not None:
             row.update(loss_mpc=float(mpc_eval["loss"][i]),
                        rms_error_mpc=float(mpc_eval["rms_error"][i]), mpc_hp=best_hp,
-                       diverged_mpc=bool(mpc_eval["diverged"][i]))
+                       diverged_mpc=bool(mpc_eval["diverged"][i]),
+                       flagged_mpc=bool(mpc_eval["flagged"][i]))
         rows.append(row)
 
     out_dir.mkdir(parents=True, exist_ok=True)
