@@ -40,10 +40,12 @@ import jax
 import jax.numpy as jnp
 
 from jaxmpc import integrators, linalg
+from jaxmpc.plants import cable_kernels
 from jaxmpc.params import Spec, build, packaged_toml, parse, pytree_dataclass, read_toml
 
 N_CABLES = 6
-_STATIC = ("substeps", "gyroscopic")
+_STATIC = ("substeps", "gyroscopic", "integrator")
+RK4, SEMI_IMPLICIT_EULER = cable_kernels.RK4, cable_kernels.SEMI_IMPLICIT_EULER
 
 
 @pytree_dataclass(static=_STATIC)
@@ -66,9 +68,11 @@ class CableRobotParams:
       current_limit: |u| bound [A].
       encoder_counts_per_rev: [counts/rev].
       servo_rate_hz: control rate [Hz].
-      substeps: RK4 substeps per plant step (static).
+      substeps: integrator substeps per plant step (static).
       gyroscopic: 1 to keep omega x I omega in the plant, 0 to drop it (static;
         0 only for the model-consistency test).
+      integrator: RK4 (0, default: RK-Munthe-Kaas 4) or SEMI_IMPLICIT_EULER
+        (1: symplectic Euler, 1st order, one evaluation per substep) (static).
     """
 
     gravity: jax.Array
@@ -85,6 +89,7 @@ class CableRobotParams:
     servo_rate_hz: jax.Array
     substeps: int = 2
     gyroscopic: int = 1
+    integrator: int = 0
 
 
 @pytree_dataclass()
@@ -123,6 +128,8 @@ PARAM_SPECS = (
     # differ from an 8-substep run by 1.2e-13 rad (1 substep: 4.9e-13 rad).
     Spec("simulation.substeps", "substeps", 1, 1000, integer=True, default=2),
     Spec("simulation.gyroscopic", "gyroscopic", 0, 1, integer=True, default=1),
+    # 0 = RK4 (default), 1 = semi-implicit Euler (benchmarks/integrator_accuracy.py).
+    Spec("simulation.integrator", "integrator", 0, 1, integer=True, default=0),
 )
 
 TRAJECTORY_SPECS = (
@@ -292,17 +299,8 @@ def forward_kinematics(
       position (3,) [m], quat (4,), residual = max_i |IK(x)_i - theta_i| [rad]
       after the last iteration (large when it did not converge).
     """
-    position, quat = position_guess, quat_guess
-    for _ in range(iterations):
-        v, ra = cable_vectors(p, position, quat)
-        rho = jnp.sqrt(jnp.sum(v * v, axis=-1))
-        A = jnp.concatenate([v, jnp.cross(ra, v)], axis=-1)
-        err = rho / p.pulley_radius - theta
-        dx = -linalg.solve(A, p.pulley_radius * rho * err)
-        position = position + dx[:3]
-        quat = quat_normalize(quat_multiply(quat_exp(dx[3:]), quat))
-    residual = jnp.max(jnp.abs(inverse_kinematics(p, position, quat) - theta))
-    return position, quat, residual
+    # Unrolled scalar arithmetic (jaxmpc.plants.cable_kernels): same steps.
+    return cable_kernels.forward_kinematics(p, theta, position_guess, quat_guess, iterations)
 
 
 # ------------------------------------------------------------ inertia, model
@@ -337,6 +335,13 @@ def terms(p: CableRobotParams, position, quat, theta_dot) -> tuple[jax.Array, ja
     Returns:
       M (6, 6) [kg m^2] and h_N (6,) [N m].
     """
+    # Unrolled, with Kdot xdot in closed form; `_terms_reference` is the
+    # array/jvp version it is tested against.
+    return cable_kernels.terms(p, position, quat, theta_dot)
+
+
+def _terms_reference(p: CableRobotParams, position, quat, theta_dot):
+    """`terms` with jnp arrays and Kdot from `jax.jvp` (the test oracle)."""
     J = jacobian(p, position, quat)
     twist = linalg.matvec(J, theta_dot)
     _, kdot_xdot = _kdot_xdot(p, position, quat, twist)
@@ -423,10 +428,21 @@ def _substep(p: CableRobotParams, state: CableRobotState, torque, h) -> CableRob
 
 
 def step(p: CableRobotParams, state: CableRobotState, torque: jax.Array, dt) -> CableRobotState:
-    """Advances the plant by dt [s] under constant motor torques (6,) [N m]."""
+    """Advances the plant by dt [s] under constant motor torques (6,) [N m].
+
+    p.integrator RK4: p.substeps RK-Munthe-Kaas 4 substeps; SEMI_IMPLICIT_EULER:
+    p.substeps symplectic Euler substeps.
+    """
+    # Unrolled stages and substeps of scalar arithmetic: about 8x faster at
+    # batch 2,048 on the CPU than the scanned array version (`_step_reference`).
+    return CableRobotState(*cable_kernels.step(
+        p, state.position, state.quat, state.velocity, state.angular_velocity, torque, dt,
+        p.substeps, p.gyroscopic, p.integrator))
+
+
+def _step_reference(p: CableRobotParams, state: CableRobotState, torque, dt) -> CableRobotState:
+    """RK4 `step` with jnp arrays, scanned substeps and jvp Kdot (the test oracle)."""
     h = dt / p.substeps
-    # A scan (not a Python loop) keeps one substep in the compiled graph:
-    # compile time stays flat in `substeps` at no measurable run-time cost.
     state, _ = jax.lax.scan(lambda s, _: (_substep(p, s, torque, h), None), state, None,
                             length=p.substeps)
     return state
@@ -434,14 +450,14 @@ def step(p: CableRobotParams, state: CableRobotState, torque: jax.Array, dt) -> 
 
 def joints(p: CableRobotParams, state: CableRobotState) -> tuple[jax.Array, jax.Array]:
     """(theta (6,) [rad], theta_dot (6,) [rad/s]) of the pulleys for a plant state."""
-    K = inverse_jacobian(p, state.position, state.quat)
-    return inverse_kinematics(p, state.position, state.quat), linalg.matvec(K, _twist(state))
+    return cable_kernels.joints(p, state.position, state.quat, state.velocity,
+                                state.angular_velocity)
 
 
 def joint_accelerations(p: CableRobotParams, state: CableRobotState, torque) -> jax.Array:
     """The plant's pulley accelerations thetaddot = K xddot + Kdot xdot (6,) [rad/s^2]."""
-    xdd, K, kdot_xdot = _accelerations(p, state.position, state.quat, _twist(state), torque)
-    return linalg.matvec(K, xdd) + kdot_xdot
+    return cable_kernels.joint_accelerations(p, state.position, state.quat, state.velocity,
+                                             state.angular_velocity, torque, p.gyroscopic)[0]
 
 
 def cable_tensions(p: CableRobotParams, state: CableRobotState, torque) -> jax.Array:
@@ -449,8 +465,10 @@ def cable_tensions(p: CableRobotParams, state: CableRobotState, torque) -> jax.A
 
     From each pulley's balance I_p thetaddot = tau + r t - K_nu thetadot.
     """
-    _, theta_dot = joints(p, state)
-    theta_ddot = joint_accelerations(p, state, torque)
+    # One plant evaluation gives both thetaddot and thetadot.
+    theta_ddot, theta_dot = cable_kernels.joint_accelerations(
+        p, state.position, state.quat, state.velocity, state.angular_velocity, torque,
+        p.gyroscopic)
     return (p.pulley_inertia * theta_ddot + p.viscous_friction * theta_dot - torque) / p.pulley_radius
 
 

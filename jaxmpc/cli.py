@@ -50,6 +50,9 @@ def _export(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="jaxmpc", description=__doc__)
+    parser.add_argument("--no-cache", action="store_true",
+                        help="no persistent compilation cache (default: $JAXMPC_CACHE_DIR, "
+                             "else ~/.cache/jaxmpc; JAXMPC_CACHE_DIR=off also disables it)")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("sweep", help="run vmapped sweeps from TOML specs, then report")
@@ -86,6 +89,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from jaxmpc.core.cache import enable_compile_cache
+
+    enable_compile_cache(enabled=not args.no_cache)
     try:
         return int(args.func(args) or 0)
     except (ValueError, FileExistsError, FileNotFoundError) as e:

@@ -1,0 +1,265 @@
+"""The cable robot's hot paths written as unrolled scalar arithmetic.
+
+Same maths as the array versions in `jaxmpc.cable_robot` (which stay as the
+readable reference and are tested against these in float64), written on
+tuples of scalars (`jaxmpc.core.unrolled`), so that under `vmap` every
+operation is one elementwise loop over the batch and XLA fuses each
+evaluation whole. The public functions of `jaxmpc.cable_robot` (step,
+joints, forward_kinematics, terms, cable_tensions, joint_accelerations) call
+these; nothing else should need to.
+
+Closed forms used instead of `jax.jvp` (derivation in the README's design
+section): along the pose's own motion (twist [v, w], no acceleration), with
+cable vector c_i = p + R a'_i - b_i, R a'_i = ra_i and rr_i = r_i rho_i,
+  cdot_i = v + w x ra_i,   rhodot_i = c_i . cdot_i / rho_i,
+  thetadot_i = K_i xdot = rhodot_i / r_i,
+  (Kdot xdot)_i = (|cdot_i|^2 + c_i . (w x (w x ra_i)) - rhodot_i^2) / rr_i,
+which is d^2 theta_i / dt^2 at zero acceleration.
+
+Units: SI as in `jaxmpc.cable_robot`; vectors in world axes.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxmpc import integrators
+from jaxmpc.core.unrolled import (axpy, cho_solve, cholesky, cross, dot, gram, pack, quat_exp,
+                                  quat_mul, quat_normalize, rotation, symmetric_array, total,
+                                  unpack)
+
+N = 6
+RK4, SEMI_IMPLICIT_EULER = 0, 1
+"""Values of the static `integrator` option (see `step`)."""
+
+# Unroll up to this many substeps; beyond it a `lax.scan` over substeps keeps
+# compile time flat (only the reference runs of the accuracy study go there).
+MAX_UNROLLED_SUBSTEPS = 4
+
+
+def _axis(x, i):
+    """Entry i of a per-axis parameter given as a scalar or a (6,) array."""
+    return x if jnp.ndim(x) == 0 else x[i]
+
+
+class Cables(NamedTuple):
+    """Per cable i (lists of 6): ra (R a'_i, 3-tuple), c (cable vector,
+    3-tuple) [m], rho (length) [m], r (pulley radius) [m], rr = r rho [m^2]."""
+
+    ra: list
+    c: list
+    rho: list
+    r: list
+    rr: list
+
+
+def cables(p, position, R) -> Cables:
+    """Cable geometry at a pose (position 3-tuple [m], R rotation rows)."""
+    ra, cv, rho, r, rr = [], [], [], [], []
+    for i in range(N):
+        a = unpack(p.a_local[i], 3)
+        rai = tuple(dot(row, a) for row in R)
+        ci = tuple(position[k] + rai[k] - p.b[i, k] for k in range(3))
+        rhoi = jnp.sqrt(dot(ci, ci))
+        ri = _axis(p.pulley_radius, i)
+        ra.append(rai), cv.append(ci), rho.append(rhoi), r.append(ri), rr.append(ri * rhoi)
+    return Cables(ra, cv, rho, r, rr)
+
+
+def a_rows(g: Cables) -> list:
+    """Rows A_i = [c_i, ra_i x c_i] (6-tuples) of A xdot = B thetadot, eq. (42)."""
+    return [g.c[i] + cross(g.ra[i], g.c[i]) for i in range(N)]
+
+
+def rates(g: Cables, v, w):
+    """(thetadot_i [rad/s], (Kdot xdot)_i [rad/s^2]) along the twist (v, w)."""
+    thetadot, kdx = [], []
+    for i in range(N):
+        ra_dot = cross(w, g.ra[i])
+        c_dot = axpy(1.0, ra_dot, v)
+        rho_dot = dot(g.c[i], c_dot) / g.rho[i]
+        thetadot.append(rho_dot / g.r[i])
+        kdx.append((dot(c_dot, c_dot) + dot(g.c[i], cross(w, ra_dot)) - rho_dot * rho_dot)
+                   / g.rr[i])
+    return thetadot, kdx
+
+
+def body_inertia(p, R):
+    """I_w = R diag(I) R^T, lower triangle (3 x 3) [kg m^2]."""
+    inertia = unpack(p.inertia_diag, 3)
+    return [[total(R[a][k] * inertia[k] * R[b][k] for k in range(3)) for b in range(a + 1)]
+            for a in range(3)]
+
+
+def _sym(S, i, j):
+    return S[i][j] if j <= i else S[j][i]
+
+
+def accelerations(p, position, R, v, w, torque, gyroscopic: int):
+    """The plant's Cartesian accelerations xddot (6-tuple) [m/s^2, rad/s^2].
+
+    (M_e + K^T I_p K) xddot = K^T (tau - K_nu thetadot - I_p Kdot xdot)
+                              - [0, w x I_w w] - M_e w_g.
+    Returns (xddot, K rows, thetadot, Kdot xdot) (lists of 6).
+    """
+    g = cables(p, position, R)
+    A = a_rows(g)
+    K = [tuple(a / g.rr[i] for a in A[i]) for i in range(N)]
+    thetadot, kdx = rates(g, v, w)
+    ip = [_axis(p.pulley_inertia, i) for i in range(N)]
+    joint = [torque[i] - _axis(p.viscous_friction, i) * thetadot[i] - ip[i] * kdx[i]
+             for i in range(N)]
+    kip = [tuple(k * ip[i] for k in K[i]) for i in range(N)]
+    Iw = body_inertia(p, R)
+    mc = [[total(kip[i][a] * K[i][b] for i in range(N)) for b in range(a + 1)] for a in range(N)]
+    for a in range(3):
+        mc[a][a] = mc[a][a] + p.mass
+        for b in range(a + 1):
+            mc[3 + a][3 + b] = mc[3 + a][3 + b] + Iw[a][b]
+    wrench = [total(K[i][a] * joint[i] for i in range(N)) for a in range(N)]
+    wrench[2] = wrench[2] - p.mass * p.gravity
+    if gyroscopic:
+        Iww = tuple(total(_sym(Iw, a, b) * w[b] for b in range(3)) for a in range(3))
+        gyro = cross(w, Iww)
+        for a in range(3):
+            wrench[3 + a] = wrench[3 + a] - gyro[a]
+    xdd = cho_solve(cholesky(mc), wrench)
+    return xdd, K, thetadot, kdx
+
+
+def _dexp_inv(phi, w):
+    c = cross(phi, w)
+    return tuple(w[k] - 0.5 * c[k] + cross(phi, c)[k] / 12.0 for k in range(3))
+
+
+def _rkmk4(p, position, quat, v, w, torque, h, gyroscopic):
+    """One RK-Munthe-Kaas 4 substep on (position, phi, v, w), q = exp(phi) q0.
+
+    The four stages run in `integrators.rk4`'s `lax.scan`: one evaluation in
+    the compiled graph. Unrolled, XLA:CPU compiled the step for 70-145 s and
+    re-fused cheap chains across stages (slower, not faster).
+    """
+    dtype = jnp.result_type(position[0])
+
+    def f(y):
+        c, phi, vv, ww = y
+        R = rotation(quat_mul(quat_exp(phi), quat))
+        xdd = accelerations(p, c, R, vv, ww, torque, gyroscopic)[0]
+        return (vv, _dexp_inv(phi, ww), xdd[:3], xdd[3:])
+
+    zero = tuple(jnp.zeros((), dtype) for _ in range(3))
+    c, phi, vn, wn = integrators.rk4(f, (position, zero, v, w), h)
+    return c, quat_normalize(quat_mul(quat_exp(phi), quat)), vn, wn
+
+
+def _semi_implicit_euler(p, position, quat, v, w, torque, h, gyroscopic):
+    """Symplectic (semi-implicit) Euler: velocities first, then the pose with
+    the new velocities; the orientation by the exact exponential."""
+    xdd = accelerations(p, position, rotation(quat), v, w, torque, gyroscopic)[0]
+    vn = axpy(h, xdd[:3], v)
+    wn = axpy(h, xdd[3:], w)
+    c = axpy(h, vn, position)
+    q = quat_normalize(quat_mul(quat_exp(tuple(h * x for x in wn)), quat))
+    return c, q, vn, wn
+
+
+def step(p, position, quat, velocity, omega, torque, dt, substeps: int, gyroscopic: int,
+         integrator: int = RK4):
+    """Advances the plant by dt [s] under constant torques; arrays in, arrays out.
+
+    Args:
+      position (3,) [m], quat (4,), velocity (3,) [m/s], omega (3,) world [rad/s],
+      torque (6,) [N m]; substeps, gyroscopic, integrator: static.
+    Returns:
+      (position, quat, velocity, omega) as arrays.
+    """
+    sub = _rkmk4 if integrator == RK4 else _semi_implicit_euler
+    h = dt / substeps
+    tau = unpack(torque, N)
+
+    def one(s):
+        return sub(p, s[0], s[1], s[2], s[3], tau, h, gyroscopic)
+
+    s = (unpack(position, 3), unpack(quat, 4), unpack(velocity, 3), unpack(omega, 3))
+    if substeps <= MAX_UNROLLED_SUBSTEPS:
+        for _ in range(substeps):
+            s = one(s)
+        return tuple(pack(x) for x in s)
+    arrays = tuple(pack(x) for x in s)
+    body = lambda a, _: (tuple(pack(x) for x in one(tuple(unpack(y, y.shape[0]) for y in a))),  # noqa: E731
+                         None)
+    return jax.lax.scan(body, arrays, None, length=substeps)[0]
+
+
+def joints(p, position, quat, velocity, omega):
+    """(theta (6,) [rad], thetadot (6,) [rad/s]) of a plant state (arrays)."""
+    g = cables(p, unpack(position, 3), rotation(unpack(quat, 4)))
+    thetadot, _ = rates(g, unpack(velocity, 3), unpack(omega, 3))
+    return pack([g.rho[i] / g.r[i] for i in range(N)]), pack(thetadot)
+
+
+def joint_accelerations(p, position, quat, velocity, omega, torque, gyroscopic):
+    """(thetaddot (6,) [rad/s^2], thetadot (6,) [rad/s]) under torques (6,) [N m]."""
+    xdd, K, thetadot, kdx = accelerations(
+        p, unpack(position, 3), rotation(unpack(quat, 4)), unpack(velocity, 3),
+        unpack(omega, 3), unpack(torque, N), gyroscopic)
+    return pack([dot(K[i], xdd) + kdx[i] for i in range(N)]), pack(thetadot)
+
+
+def forward_kinematics(p, theta, position_guess, quat_guess, iterations: int):
+    """Newton on the IKP residual (see `jaxmpc.cable_robot.forward_kinematics`).
+
+    dx = -(A^T A)^-1 A^T (rr * (rho / r - theta)); then position += dx[:3],
+    q <- normalize(exp(dx[3:]) q). Returns (position (3,), quat (4,),
+    max_i |rho_i / r_i - theta_i| [rad] at the returned pose).
+    """
+    th = unpack(theta, N)
+    c, q = unpack(position_guess, 3), unpack(quat_guess, 4)
+    for _ in range(iterations):
+        g = cables(p, c, rotation(q))
+        A = a_rows(g)
+        err = [g.rr[i] * (g.rho[i] / g.r[i] - th[i]) for i in range(N)]
+        rhs = [total(A[i][j] * err[i] for i in range(N)) for j in range(N)]
+        dx = cho_solve(cholesky(gram(A)), rhs)
+        c = tuple(c[k] - dx[k] for k in range(3))
+        q = quat_normalize(quat_mul(quat_exp(tuple(-x for x in dx[3:])), q))
+    g = cables(p, c, rotation(q))
+    residual = jnp.max(jnp.abs(pack([g.rho[i] / g.r[i] - th[i] for i in range(N)])))
+    return pack(c), pack(q), residual
+
+
+def terms(p, position, quat, theta_dot):
+    """The model (M (6, 6) [kg m^2], h_N (6,) [N m]) of eqs. (52)-(55).
+
+    J = A^-1 B = (A^T A)^-1 A^T diag(rr), one Cholesky factor for all seven
+    right-hand sides (six columns of J and the twist); Jdot thetadot =
+    -J Kdot xdot in closed form (module docstring).
+    """
+    R = rotation(unpack(quat, 4))
+    g = cables(p, unpack(position, 3), R)
+    A = a_rows(g)
+    fac = cholesky(gram(A))
+    td = unpack(theta_dot, N)
+    # columns of J: J[:, k] = (A^T A)^-1 A_k rr_k
+    Jc = [cho_solve(fac, tuple(a * g.rr[k] for a in A[k])) for k in range(N)]
+    twist = tuple(total(Jc[k][a] * td[k] for k in range(N)) for a in range(N))
+    _, kdx = rates(g, twist[:3], twist[3:])
+    jdot_td = [-total(Jc[k][a] * kdx[k] for k in range(N)) for a in range(N)]
+    Iw = body_inertia(p, R)
+    # M_e J (rows a, columns k) and M_e (Jdot thetadot + w_g)
+    MeJ = [[p.mass * Jc[k][a] for k in range(N)] for a in range(3)]
+    MeJ += [[total(_sym(Iw, a, b) * Jc[k][3 + b] for b in range(3)) for k in range(N)]
+            for a in range(3)]
+    acc = list(jdot_td)
+    acc[2] = acc[2] + p.gravity
+    Me_acc = [p.mass * acc[a] for a in range(3)]
+    Me_acc += [total(_sym(Iw, a, b) * acc[3 + b] for b in range(3)) for a in range(3)]
+    M = [[total(Jc[j][a] * MeJ[a][k] for a in range(N)) for k in range(j + 1)] for j in range(N)]
+    for j in range(N):
+        M[j][j] = M[j][j] + _axis(p.pulley_inertia, j)
+    h = [total(Jc[j][a] * Me_acc[a] for a in range(N)) + _axis(p.viscous_friction, j) * td[j]
+         for j in range(N)]
+    return symmetric_array(M), pack(h)
