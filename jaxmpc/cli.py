@@ -66,6 +66,9 @@ def build_parser() -> argparse.ArgumentParser:
     from jaxmpc import reproduce, stability, tuning
 
     parser = argparse.ArgumentParser(prog="jaxmpc", description=__doc__.splitlines()[0])
+    parser.add_argument("--no-cache", action="store_true",
+                        help="no persistent compilation cache (default: $JAXMPC_CACHE_DIR, "
+                             "else ~/.cache/jaxmpc; JAXMPC_CACHE_DIR=off also disables it)")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("sweep", help="run vmapped sweeps from TOML specs, then report")
@@ -106,6 +109,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Runs one subcommand; returns the exit status (2 for any input or output error)."""
     args = build_parser().parse_args(argv)
+    from jaxmpc.core.cache import enable_compile_cache
+
+    enable_compile_cache(enabled=not args.no_cache)
     try:
         return int(args.func(args) or 0)
     except (ValueError, OSError) as e:  # SpecError and OutputError are ValueErrors

@@ -62,6 +62,8 @@ CABLE_ROBOT_FIELDS: dict[str, tuple[str, Number]] = {
     # differ from an 8-substep run by 1.2e-13 rad (1 substep: 4.9e-13 rad).
     "simulation.substeps": ("substeps", Number(1, 1000, integer=True, default=2)),
     "simulation.gyroscopic": ("gyroscopic", Number(0, 1, integer=True, default=1)),
+    # 0 = RK4 (default), 1 = semi-implicit Euler (benchmarks/integrator_accuracy.py).
+    "simulation.integrator": ("integrator", Number(0, 1, integer=True, default=0)),
 }
 TRAJECTORY_FIELDS: dict[str, tuple[str, Number]] = {
     "trajectory.start": ("start", Number(-100.0, 100.0, shape=(3,), unit="m")),
@@ -103,7 +105,7 @@ def _cable_robot(tree: dict, source: str) -> tuple[CableRobotParams, Trajectory]
             raise SpecError(source, "end_effector.inertia_diag", repr(inertia.tolist()),
                             "principal moments each at most the sum of the other two "
                             "(triangle inequality)")
-    return (from_values(CableRobotParams, p, ("substeps", "gyroscopic")),
+    return (from_values(CableRobotParams, p, ("substeps", "gyroscopic", "integrator")),
             from_values(Trajectory, t))
 
 
