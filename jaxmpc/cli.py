@@ -1,4 +1,4 @@
-"""Command line: `jaxmpc sweep | report | tune | stability | reproduce | export-mjcf`.
+"""Command line: `jaxmpc sweep | report | replay | tune | stability | reproduce | export-mjcf`.
 
 Every subcommand validates its inputs completely before anything compiles. Every
 error reaches one handler (`main`): one line on stderr, "jaxmpc: error: ...", and
@@ -37,7 +37,7 @@ def _sweep(args) -> int:
             print("   [sweep] stream = true: no in-memory report; read results.parquet by "
                   "row groups")
             continue
-        text, pngs = report.report(out)
+        text, pngs = report.report(out, replays=not args.no_replays)
         print(text)
         for p in pngs:
             print(f"   wrote {p}")
@@ -47,10 +47,37 @@ def _sweep(args) -> int:
 def _report(args) -> int:
     from jaxmpc import report
 
-    text, pngs = report.report(args.results, args.out)
+    if args.k < 1:
+        raise ValueError(f"--k: got {args.k}; expected an integer >= 1")
+    text, pngs = report.report(args.results, args.out, k=args.k, replays=not args.no_replays)
     print(text)
     for p in pngs:
         print(f"wrote {p}")
+    return 0
+
+
+def _replay(args) -> int:
+    from pathlib import Path
+
+    from jaxmpc.plots.replay import replay_figure
+    from jaxmpc.sweep.replay import Replayer, ReplayMismatch, select_rows
+
+    replayer = Replayer(args.results,
+                        say=lambda m: print(f"jaxmpc: warning: {m}", file=sys.stderr))
+    rows = select_rows(replayer.table, args.row, args.worst, args.k, args.where)
+    out = Path(args.out) if args.out else Path(args.results) / "replays"
+    differs = []
+    for row in rows:
+        r = replayer.replay(row, overlay=args.overlay)
+        fig = replay_figure(r, out / f"row_{row}{'_overlay' if args.overlay else ''}.png")
+        print(f"row {row} ({r.variant['controller']}, variant {r.variant['variant']}, "
+              f"status {r.replayed['status']}): {r.verdict()}")
+        print(f"   wrote {fig}")
+        if r.mismatches:
+            differs.append(row)
+    if differs and replayer.same_machine:
+        raise ReplayMismatch(f"{args.results}: rows {differs} replayed differently from the "
+                             "stored metrics on the sweep's own devices and versions")
     return 0
 
 
@@ -78,12 +105,33 @@ def build_parser() -> argparse.ArgumentParser:
                    help="replace an existing results folder (only one jaxmpc wrote)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--chunk-size", type=int, help="variants per compiled call (overrides the spec)")
+    p.add_argument("--no-replays", action="store_true",
+                   help="leave the replays of the worst flagged rows out of report.html")
     p.set_defaults(func=_sweep)
 
-    p = sub.add_parser("report", help="summary table and plots of a results folder")
+    p = sub.add_parser("report", help="summary table, plots and report.html of a results folder")
     p.add_argument("results")
     p.add_argument("--out", help="plot folder (default: RESULTS/plots)")
+    p.add_argument("--k", type=int, default=3,
+                   help="worst rows of each flag replayed into report.html (default 3)")
+    p.add_argument("--no-replays", action="store_true", help="no replays in report.html")
     p.set_defaults(func=_report)
+
+    p = sub.add_parser("replay", help="re-run rows of a results folder with traces, check "
+                                      "them against the stored metrics and plot them")
+    p.add_argument("results", help="a results folder (holding meta.json and results.parquet)")
+    p.add_argument("--row", type=int, action="append",
+                   help="row number of results.parquet (repeatable)")
+    p.add_argument("--worst", metavar="METRIC",
+                   help="the worst rows by METRIC (largest; smallest for min_tension)")
+    p.add_argument("--where", metavar="EXPR",
+                   help="a pandas query on the results table, e.g. \"status == 'slack_cable'\" "
+                        "(dotted names in backticks: `payload.mass` > 0.2)")
+    p.add_argument("--k", type=int, default=1, help="how many rows --worst/--where replay")
+    p.add_argument("--overlay", action="store_true",
+                   help="overlay the other controller on the same variant")
+    p.add_argument("--out", help="figure folder (default: RESULTS/replays)")
+    p.set_defaults(func=_replay)
 
     p = sub.add_parser("tune", help="autotuning from a TOML spec")
     tuning.add_tune_arguments(p)

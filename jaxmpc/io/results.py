@@ -188,6 +188,22 @@ class FolderLock:
         self.path.unlink(missing_ok=True)
 
 
+def load_table(results: str | Path):
+    """The results table of a sweep as a pandas DataFrame (a folder or a .parquet file).
+
+    Raises:
+      FileNotFoundError: when the table does not exist.
+    """
+    import pandas as pd
+
+    path = Path(results)
+    if path.is_dir():
+        path = path / "results.parquet"
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no results table (did the sweep finish?)")
+    return pd.read_parquet(path)
+
+
 def machine_metadata() -> dict:
     """Versions, git commit, devices and platform, for a results folder's meta.json."""
     import importlib.metadata as md
@@ -218,5 +234,5 @@ def machine_metadata() -> dict:
 
 
 __all__ = ["FolderLock", "MARKER", "OutputError", "chunk_is_valid", "clear", "is_ours",
-           "machine_metadata", "output_dir", "sha256", "write_atomic", "write_chunk",
+           "load_table", "machine_metadata", "output_dir", "sha256", "write_atomic", "write_chunk",
            "write_json"]

@@ -138,7 +138,8 @@ def check_size(spec: SweepSpec) -> dict:
 # ------------------------------------------------------------------ running
 
 
-def _devices_mesh():
+def variant_sharding() -> jax.sharding.NamedSharding:
+    """The variant axis split over a 1-D mesh of all local devices."""
     devices = jax.local_devices()
     mesh = jax.sharding.Mesh(np.asarray(devices), ("variants",))
     return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("variants"))
@@ -148,6 +149,15 @@ def make_chunk_runner(spec: SweepSpec, cfg: ro.LoopConfig):
     """One jitted, vmapped function {axis: (C,)} -> Metrics (C, ...), compiled once."""
     base = base_scenario(spec, cfg)
     return jax.jit(jax.vmap(lambda values: ro.rollout(cfg, build_scenario(spec, cfg, base, values))))
+
+
+def run_job(runner, spec: SweepSpec, job: Job, chunk: int, sharding=None) -> ro.Metrics:
+    """The Metrics of `job`'s rows (numpy, traces included when the runner has them):
+    the job padded to `chunk` through `runner` (`make_chunk_runner`), the padding dropped.
+    The sweep and its replay both call this, so a replayed row goes through the same
+    compiled shape as the sweep did."""
+    metrics = jax.block_until_ready(runner(chunk_values(spec, job.padded(chunk), sharding)))
+    return jax.tree_util.tree_map(lambda x: np.asarray(x)[:len(job.rows)], metrics)
 
 
 def chunk_values(spec: SweepSpec, rows: np.ndarray, sharding=None) -> dict:
@@ -172,8 +182,17 @@ class SweepResult:
 
 
 def _metadata(spec: SweepSpec, chunk: int) -> dict:
-    return {**store.machine_metadata(), "spec": spec.source, "name": spec.name,
-            "gains": describe_gains(spec),
+    """meta.json: the machine, the spec's text and folder, and a copy of every gains
+    file it read (so `jaxmpc replay` runs the gains the sweep ran, even if the file
+    changed or moved since)."""
+    gains_files = {}
+    for table, gains in (("pid", spec.pid), ("mpc", spec.mpc)):
+        file = gains.metadata.get("gains_file") if gains is not None else None
+        if file:
+            gains_files[table] = {"path": str(Path(file).resolve()), "text": Path(file).read_text()}
+    spec_dir = str(Path(spec.base_dir).resolve()) if spec.base_dir is not None else None
+    return {**store.machine_metadata(), "spec": spec.source, "spec_dir": spec_dir,
+            "gains_files": gains_files, "name": spec.name, "gains": describe_gains(spec),
             "seed": spec.seed, "n_variants": spec.n_variants,
             "controllers": list(spec.controllers), "chunk_size": chunk}
 
@@ -217,6 +236,7 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, resume: bool = False, for
     """
     from tqdm import tqdm
 
+    start = time.perf_counter()
     out = Path(out_dir)
     chunk = chunk_size(spec)
     check_size(spec)
@@ -224,7 +244,8 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, resume: bool = False, for
     chunks_dir = out / "chunks"
     with store.FolderLock(out, share=chunk_filter is not None):
         chunks_dir.mkdir(parents=True, exist_ok=True)
-        store.write_json(out / "meta.json", _metadata(spec, chunk))
+        meta = _metadata(spec, chunk)
+        store.write_json(out / "meta.json", meta)
         todo, recomputed = [], []
         for job in plan(spec, chunk):
             if chunk_filter is not None and not chunk_filter(job.index):
@@ -236,7 +257,7 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, resume: bool = False, for
                 say(f"   recomputing {job.file}: {why}")
                 recomputed.append(job.file)
             todo.append(job)
-        sharding = _devices_mesh()
+        sharding = variant_sharding()
         runners: dict = {}
         t0 = time.perf_counter()
         done_steps = 0
@@ -247,10 +268,8 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, resume: bool = False, for
             key = (job.controller, tuple(job.static.items()))
             if key not in runners:
                 runners[key] = make_chunk_runner(spec, cfg)
-            metrics = jax.block_until_ready(runners[key](chunk_values(spec, job.padded(chunk),
-                                                                      sharding)))
+            metrics = run_job(runners[key], spec, job, chunk, sharding)
             n = len(job.rows)
-            metrics = jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], metrics)
             store.write_chunk(chunks_dir / job.file,
                               lambda p, job=job, m=metrics, cfg=cfg: _write_rows(p, spec, job, m, cfg))
             done_steps += n * cfg.n_steps
@@ -258,6 +277,9 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, resume: bool = False, for
         bar.close()
         seconds = time.perf_counter() - t0
         table_path = _assemble(out, spec, chunk)
+        # This run's wall time, compile and assembly included (of this process's share).
+        store.write_json(out / "meta.json", {**meta, "wall_time_s": time.perf_counter() - start,
+                                             "finished": table_path is not None})
     return SweepResult(out, table_path, spec.n_variants * len(spec.controllers), seconds,
                        done_steps / max(seconds, 1e-9), recomputed)
 
@@ -301,4 +323,4 @@ def _assemble(out: Path, spec: SweepSpec, chunk: int) -> Path | None:
 
 __all__ = ["Job", "METRIC_COLUMNS", "STATUSES", "SweepResult", "check_size", "chunk_size",
            "chunk_values", "make_chunk_runner", "metric_columns", "plan", "projected_size",
-           "run_sweep"]
+           "run_job", "run_sweep", "variant_sharding"]

@@ -51,6 +51,7 @@ class SweepSpec:
       chunk_size: variants per compiled call.
       stream: assemble and report the results without holding them in memory.
       source: the spec's text (stored beside the results).
+      base_dir: the folder its relative paths (gains files) resolve from.
     """
 
     name: str
@@ -66,6 +67,7 @@ class SweepSpec:
     chunk_size: int
     stream: bool = False
     source: str = field(default="", compare=False)
+    base_dir: Path | None = field(default=None, compare=False)
 
     @property
     def grid(self) -> dict:
@@ -149,7 +151,7 @@ def parse_spec(tree: dict, text: str = "", base_dir: Path | None = None,
     loop = F.merge_modes(F.loop_overrides(values["loop"]), [pid_gains, mpc], source)
     spec = SweepSpec(sw["name"], plant, sw["backend"], sw["task"], float(sw["duration"]),
                      tuple(sw["controllers"]), vs, pid_gains, mpc, loop, int(sw["chunk_size"]),
-                     bool(sw["stream"]), text)
+                     bool(sw["stream"]), text, base_dir)
     for controller in spec.controllers:  # LoopConfig's own checks, before compiling
         try:
             loop_config(spec, controller)
