@@ -68,6 +68,8 @@ def plots(df, out_dir: str | Path, gains: str = "") -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     written = []
     axes = grid_axes(df)
+    # Log axes need data: a table whose every row is flagged plots empty, linear axes.
+    log = "log" if (df["status"] == "ok").any() else "linear"
     mpc = df[df["controller"] == "mpc"]
     if "Hp" in axes and len(mpc):
         others = [a for a in axes if a != "Hp" and df[a].nunique() <= 40] or []
@@ -95,7 +97,7 @@ def plots(df, out_dir: str | Path, gains: str = "") -> list[Path]:
             ax.plot(centers, means, "o-", label=ctrl)
         ax.set_xlabel("payload mass [kg]")
         ax.set_ylabel("mean RMS error (status ok)")
-        ax.set_yscale("log")
+        ax.set_yscale(log)
         ax.legend()
         ax.set_title("MPC against PID across payload" + (f"\n{gains}" if gains else ""), fontsize=8)
         fig.tight_layout()
@@ -107,8 +109,8 @@ def plots(df, out_dir: str | Path, gains: str = "") -> list[Path]:
     for ctrl, g in df.groupby("controller"):
         ok = g[g["status"] == "ok"]
         ax.scatter(ok["rms_error"], ok["rms_du"], s=4, alpha=0.5, label=ctrl)
-    ax.set_xscale("log")
-    ax.set_yscale("log")
+    ax.set_xscale(log)
+    ax.set_yscale(log)
     ax.set_xlabel("RMS tracking error")
     ax.set_ylabel("RMS du [A]")
     ax.set_title("Control smoothness against tracking" + (f"\n{gains}" if gains else ""), fontsize=8)
