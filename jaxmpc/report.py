@@ -129,7 +129,7 @@ def html_report(base: Path, df, pngs: list[Path], flagged: dict, notes: list[str
     summary_html = (html.table(summary_rows(df)) + html.paragraph(MEDIANS_NOTE)
                     + html.paragraph(f"gains: {meta.get('gains', 'unknown')}"))
     sections = [("Summary", summary_html),
-                ("Plots", "\n".join(html.image(p, base) for p in pngs) or html.paragraph("none"))]
+                ("Plots", "\n".join(html.image(p, base, css="plot") for p in pngs) or html.paragraph("none"))]
     from jaxmpc.sweep.replay import FLAG_RANK
 
     for flag in FLAG_RANK:

@@ -22,6 +22,7 @@ pre { background: #f6f6f6; padding: 0.5em; font-size: 0.8em; overflow-x: auto; }
 figure { display: inline-block; margin: 0.5em; vertical-align: top; }
 figcaption { font-size: 0.8em; color: #555; }
 img { max-width: 100%; border: 1px solid #ddd; }
+figure.plot img { max-width: 560px; }
 .bad { color: #b00; } .good { color: #070; }
 """
 
@@ -49,12 +50,12 @@ def table(rows: list[dict]) -> str:
     return f"<table><tr>{head}</tr>{body}</table>"
 
 
-def image(path: Path, page_dir: Path, caption: str = "") -> str:
+def image(path: Path, page_dir: Path, caption: str = "", css: str = "") -> str:
     """A figure linking `path` relative to the page's folder, captioned with its
-    file name (and `caption`)."""
+    file name (and `caption`); css "plot" draws it two to a row."""
     link = Path(os.path.relpath(Path(path).resolve(), Path(page_dir).resolve())).as_posix()
     text = esc(Path(path).name) + (f": {esc(caption)}" if caption else "")
-    return (f'<figure><img src="{esc(link)}" alt="{esc(Path(path).name)}">'
+    return (f'<figure class="{esc(css)}"><img src="{esc(link)}" alt="{esc(Path(path).name)}">'
             f"<figcaption>{text}</figcaption></figure>")
 
 

@@ -43,7 +43,8 @@ def _draw(axes, r, style: dict, label: str, with_reference: bool) -> None:
     du = np.diff(u, axis=0, prepend=u[:1])
     colours = [f"C{j}" for j in range(y.shape[1])]
     for j, c in enumerate(colours):
-        axes[0].plot(t, y[:, j], color=c, label=f"{label} joint {j}" if j == 0 else None, **style)
+        name = f"{label} (a colour per joint)" if y.shape[1] > 1 else label
+        axes[0].plot(t, y[:, j], color=c, label=name if j == 0 else None, **style)
         if with_reference:
             axes[0].plot(t, ref[:, j], color="k", ls="--", lw=0.7,
                          label="reference" if j == 0 else None)
@@ -55,6 +56,12 @@ def _draw(axes, r, style: dict, label: str, with_reference: bool) -> None:
         for i in range(tension.shape[1]):
             axes[4].plot(t, tension[:, i], color=f"C{i}",
                          label=f"{label} cable {i}" if style.get("ls") != ":" else None, **style)
+        k, i = np.unravel_index(np.argmin(tension), tension.shape)
+        if tension[k, i] < 0:  # where a cable pushed hardest
+            axes[4].plot(t[k], tension[k, i], "kv", ms=6)
+            axes[4].annotate(f"{label}: cable {i} pushes {-tension[k, i]:.3g} N at t = {t[k]:.3g} s",
+                             (t[k], tension[k, i]), fontsize=7, xytext=(8, 2),
+                             textcoords="offset points")
     t_div = divergence_time(r)
     if t_div is not None:
         for ax in axes:
@@ -86,7 +93,7 @@ def replay_figure(r, path: str | Path) -> Path:
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7, loc="best")
     if robot:
-        axes[4].legend(fontsize=6, ncol=6, loc="best")
+        axes[4].legend(fontsize=6, ncol=6, loc="upper right")
     axes[-1].set_xlabel("time [s]")
     note = f" (dotted: {r.overlay.variant['controller']}, {r.overlay.verdict()})" if r.overlay else ""
     fig.suptitle(title_of(r) + note, fontsize=8)
