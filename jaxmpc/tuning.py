@@ -101,7 +101,7 @@ import optax
 from jaxmpc import control, pid, rollout as rollout_mod
 from jaxmpc.rollout import LoopConfig, Scenario
 
-GAIN_NAMES = ("kp", "ki", "kd", "tau_f")
+GAIN_NAMES = ("kp", "ki", "kd", "tau_f", "kb")
 TUNABLE = GAIN_NAMES + ("hp",)
 OBJECTIVES = ("mean", "cvar")
 SCHEDULES = ("constant", "cosine")
@@ -185,14 +185,20 @@ class OptimizerSpec:
     clipping by global norm first (`clip_norm` None or 0 disables it), and the
     divergence guard's `reject_factor` (see `_step`; inf disables the objective
     test, not the divergence test). `schedule` "cosine" multiplies every update
-    by 0.5 (1 + cos(pi k / steps)) at step k (for optax's optimisers, whose
-    update is proportional to the learning rate, a cosine learning-rate decay)."""
+    by `optax.cosine_decay_schedule(1, decay_steps)` of the number of updates
+    applied so far, 0.5 (1 + cos(pi k / decay_steps)) (for optax's optimisers,
+    whose update is proportional to the learning rate, a cosine learning-rate
+    decay; rejected and skipped steps do not advance it). The whole chain is
+    wrapped in `optax.apply_if_finite`: a non-finite gradient yields a zero
+    update and leaves the inner state unchanged (its `notfinite_count` counts
+    the skipped steps)."""
 
     name: Any = "adam"
     clip_norm: float | None = 1.0
     options: tuple[tuple[str, Any], ...] = ()
     reject_factor: float = 3.0
     schedule: str = "constant"
+    decay_steps: int = 1
 
     def build(self, learning_rate=1.0) -> optax.GradientTransformation:
         """The transformation. The learning rate is injected into the optax state
@@ -206,8 +212,11 @@ class OptimizerSpec:
         else:
             tx = self.name
         if self.clip_norm:
-            return optax.chain(optax.clip_by_global_norm(self.clip_norm), tx)
-        return tx
+            tx = optax.chain(optax.clip_by_global_norm(self.clip_norm), tx)
+        if self.schedule == "cosine":
+            tx = optax.chain(tx, optax.scale_by_schedule(
+                optax.cosine_decay_schedule(1.0, max(int(self.decay_steps), 1))))
+        return optax.apply_if_finite(tx, max_consecutive_errors=2**30)
 
 
 def _optax_constructor(name: str, field: str = "optimizer.name") -> Callable:
@@ -234,6 +243,7 @@ class _Setup:
     weights: LossWeights
     objective: Objective
     optimizer: OptimizerSpec
+    constraints: Any = None  # jaxmpc.constraints.Constraints or None (rejection test)
 
 
 # ------------------------------------------------------------------ parameters
@@ -332,14 +342,14 @@ def objective_value(setup: _Setup, theta: dict, batch: Scenario, base_gains, bas
 
 def objective_and_grad(setup: _Setup, theta: dict, batch: Scenario, base_gains, base_hp):
     """(objective, gradient dict, aux) at theta; aux = dict(losses (N,), diverged (N,),
-    dropped (N,) per-variant gradients dropped as non-finite)."""
+    dropped (N,) per-variant gradients dropped as non-finite, min_tension (N,) [N])."""
 
     def one(th, sc):
         gains, hp = parameters_to_controls(th, setup.layout, base_gains, base_hp)
-        loss, div, _ = variant_loss(setup.cfg, _with_controls(sc, gains, hp), setup.weights)
-        return loss, div
+        loss, div, m = variant_loss(setup.cfg, _with_controls(sc, gains, hp), setup.weights)
+        return loss, (div, jax.lax.stop_gradient(m.min_tension))
 
-    (losses, diverged), grads = jax.vmap(
+    (losses, (diverged, min_tension)), grads = jax.vmap(
         jax.value_and_grad(one, has_aux=True), in_axes=(None, 0))(theta, batch)
     finite = jax.vmap(lambda g: _tree_all_finite(g))(grads)
     usable = finite & ~diverged
@@ -349,7 +359,8 @@ def objective_and_grad(setup: _Setup, theta: dict, batch: Scenario, base_gains, 
         lambda g: jnp.tensordot(weights, jnp.where(
             usable.reshape((-1,) + (1,) * (g.ndim - 1)), g, 0.0), axes=1), grads)
     value = aggregate(losses, setup.objective)
-    return value, grad, dict(losses=losses, diverged=diverged, dropped=~finite & ~diverged)
+    return value, grad, dict(losses=losses, diverged=diverged, dropped=~finite & ~diverged,
+                             min_tension=min_tension)
 
 
 def _tree_all_finite(tree) -> jax.Array:
@@ -389,15 +400,34 @@ def _init_states(setup: _Setup, thetas, learning_rate) -> TrainState:
                       jnp.ones(starts, dtype))
 
 
+def _violates(setup: _Setup, theta, batch, base_gains, base_hp, aux) -> jax.Array:
+    """() bool: theta breaks setup.constraints on some variant (tension floor,
+    divergence, and when `check_rho` the spectral radius at the hold)."""
+    c = setup.constraints
+    bad = jnp.min(aux["min_tension"]) < c.tension_floor
+    if not c.allow_divergence:
+        bad = bad | jnp.any(aux["diverged"])
+    if c.check_rho:
+        from jaxmpc import constraints as constraints_mod
+
+        gains, hp = parameters_to_controls(jax.lax.stop_gradient(theta), setup.layout,
+                                           base_gains, base_hp)
+        rho = jax.vmap(lambda sc: constraints_mod.rho_of(
+            setup.cfg.replace(checkpoint=False), _with_controls(sc, gains, hp)))(batch)
+        bad = bad | ~(jnp.max(rho) <= c.rho_max)
+    return bad
+
+
 @functools.partial(jax.jit, static_argnames=("setup",))
-def _step(setup: _Setup, state: TrainState, batch, base_gains, base_hp, progress):
+def _step(setup: _Setup, state: TrainState, batch, base_gains, base_hp):
     """Evaluates every start at its current theta, then takes one step.
 
-    Per start: a point with more diverged variants than the best point, or an
-    objective above `reject_factor` x best, is rejected: the start returns to
-    its best point and its step scale halves (its optax state is kept). A
-    non-finite gradient skips the step. Otherwise the clipped optax update,
-    times the scale, is applied.
+    Per start: a point with more diverged variants than the best point, an
+    objective above `reject_factor` x best, or (with `setup.constraints`) a
+    point that breaks a constraint, is rejected: the start returns to its best
+    point and its step scale halves (its optax state is kept). A non-finite
+    gradient skips the step (`optax.apply_if_finite`). Otherwise the clipped
+    (scheduled) optax update, times the scale, is applied.
     """
     tx = setup.optimizer.build()
     factor = setup.optimizer.reject_factor
@@ -407,7 +437,10 @@ def _step(setup: _Setup, state: TrainState, batch, base_gains, base_hp, progress
         value, grad, aux = objective_and_grad(setup, theta, batch, base_gains, base_hp)
         n_div = jnp.sum(aux["diverged"]).astype(jnp.int32)
         finite = _tree_all_finite(grad) & jnp.isfinite(value)
-        reject = (n_div > st.best_diverged) | (value > factor * st.best_value)
+        infeasible = jnp.zeros((), bool)
+        if setup.constraints is not None:
+            infeasible = _violates(setup, theta, batch, base_gains, base_hp, aux)
+        reject = (n_div > st.best_diverged) | (value > factor * st.best_value) | infeasible
         better = ~reject & (value < st.best_value)
         pick = lambda c, a, b: jax.tree_util.tree_map(  # noqa: E731
             lambda x, y: jnp.where(c, x, y), a, b)
@@ -415,18 +448,15 @@ def _step(setup: _Setup, state: TrainState, batch, base_gains, base_hp, progress
         best_value = jnp.where(better, value, st.best_value)
         best_div = jnp.where(better, n_div, st.best_diverged)
         info = dict(value=value, diverged=n_div, dropped=jnp.sum(aux["dropped"]),
-                    skipped=~reject & ~finite, rejected=reject,
+                    skipped=~reject & ~finite, rejected=reject, infeasible=infeasible,
                     grad_norm=optax.tree.norm(pick(finite, grad, jax.tree_util.tree_map(
                         jnp.zeros_like, grad))))
-        safe = pick(finite, grad, jax.tree_util.tree_map(jnp.zeros_like, grad))
-        updates, opt_state = tx.update(safe, st.opt_state, theta)
-        mult = st.scale
-        if setup.optimizer.schedule == "cosine":
-            mult = mult * 0.5 * (1 + jnp.cos(jnp.pi * jnp.clip(progress, 0.0, 1.0)))
+        # apply_if_finite: a non-finite gradient gives a zero update and keeps the inner state.
+        updates, opt_state = tx.update(grad, st.opt_state, theta)
         stepped = optax.apply_updates(theta, jax.tree_util.tree_map(
-            lambda u: (mult * u).astype(u.dtype), updates))
-        move = ~reject & finite
-        new_theta = pick(move, stepped, pick(reject, st.best_theta, theta))
+            lambda u: (st.scale * u).astype(u.dtype), updates))
+        move = ~reject
+        new_theta = pick(move, stepped, st.best_theta)
         new_opt = pick(move, opt_state, st.opt_state)
         scale = jnp.where(reject, 0.5 * st.scale, st.scale)
         return TrainState(new_theta, new_opt, best_theta, best_value, best_div, scale), info
@@ -481,6 +511,8 @@ class TuneResult(NamedTuple):
     setup: _Setup
     seed: int
     learning_rate: float
+    infeasible_steps: np.ndarray | None = None
+    """(starts,) steps rejected because the point broke setup.constraints."""
 
 
 def _is_batched(sc: Scenario) -> bool:
@@ -576,6 +608,9 @@ def tune(
     hp_check: tuple[int, int] | None = (1, None),
     hp_tie_rtol: float = 1e-3,
     callback: Callable[[int, np.ndarray], None] | None = None,
+    start_gains: Sequence[pid.PIDGains] | None = None,
+    start_hps: Sequence[float] | None = None,
+    constraints: Any = None,
 ) -> TuneResult:
     """Tunes PID gains (or the MPC's real H_p) by gradient descent through the loop.
 
@@ -606,7 +641,14 @@ def tune(
         is tuned (hi None = cfg.hp_max); None skips it.
       hp_tie_rtol: the rounded H_p agrees with the sweep when its objective is
         within this relative tolerance of the sweep's best.
-      callback: called as callback(step, objective values (starts,)) each step.
+      callback: called as callback(step, best (starts,)) each step, with each
+        start's best accepted objective so far (non-increasing per start).
+      start_gains, start_hps: explicit starting points (multi-start from the
+        best points of a screening, `jaxmpc.search`): one start per entry
+        (the two lists, when both given, have equal lengths); then `starts`
+        and `spread` are ignored, and start 0 is the first entry.
+      constraints: a `jaxmpc.constraints.Constraints`: a step landing on a
+        point that breaks it is rejected like a diverging one (see `_step`).
     Returns:
       TuneResult. Reproducible: the same inputs and seed give the same result.
     """
@@ -638,34 +680,51 @@ def tune(
     if schedule not in SCHEDULES:
         raise ValueError(f"schedule: got {schedule!r}; expected one of {SCHEDULES}")
     opt = OptimizerSpec(optimizer, clip_norm, tuple(sorted((optimizer_options or {}).items())),
-                        float(reject_factor), schedule)
+                        float(reject_factor), schedule, max(int(steps), 1))
     opt.build(learning_rate)  # fails now on bad names or options
     layout = Layout(names, bool(per_joint), cfg.n_joints)
-    setup = _Setup(cfg, layout, loss, objective, opt)
+    setup = _Setup(cfg, layout, loss, objective, opt, constraints)
 
     fdtype = first.model.mass.dtype
-    theta0 = initial_parameters(layout, base_gains, float(base_hp), cfg.Ts, fdtype)
-    key = jax.random.PRNGKey(seed)
-    leaves, treedef = jax.tree_util.tree_flatten(theta0)
-    keys = jax.random.split(key, len(leaves))
-    stacked = []
-    for leaf, k in zip(leaves, keys):
-        noise = spread * jax.random.normal(k, (starts,) + leaf.shape, fdtype)
-        noise = noise.at[0].set(0.0)
-        stacked.append(leaf[None] + noise)
-    thetas = jax.tree_util.tree_unflatten(treedef, stacked)
+    if start_gains is not None or start_hps is not None:
+        count = len(start_gains) if start_gains is not None else len(start_hps)
+        if start_gains is not None and start_hps is not None and len(start_hps) != count:
+            raise ValueError(f"start_hps: got {len(start_hps)} values; expected {count} "
+                             "(one per start_gains entry)")
+        if count < 1:
+            raise ValueError("start_gains / start_hps: expected at least one starting point")
+        points = []
+        for i in range(count):
+            g = base_gains if start_gains is None else pid.PIDGains(*(
+                jnp.broadcast_to(jnp.asarray(x, fdtype), (cfg.n_joints,)) for x in start_gains[i]))
+            h = float(base_hp) if start_hps is None else float(start_hps[i])
+            points.append(initial_parameters(layout, g, h, cfg.Ts, fdtype))
+        starts = count
+        thetas = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *points)
+        base_gains = pid.PIDGains(*(jnp.asarray(x) for x in base_gains))
+    else:
+        theta0 = initial_parameters(layout, base_gains, float(base_hp), cfg.Ts, fdtype)
+        key = jax.random.PRNGKey(seed)
+        leaves, treedef = jax.tree_util.tree_flatten(theta0)
+        keys = jax.random.split(key, len(leaves))
+        stacked = []
+        for leaf, k in zip(leaves, keys):
+            noise = spread * jax.random.normal(k, (starts,) + leaf.shape, fdtype)
+            noise = noise.at[0].set(0.0)
+            stacked.append(leaf[None] + noise)
+        thetas = jax.tree_util.tree_unflatten(treedef, stacked)
     state = _init_states(setup, thetas, learning_rate)
 
     history, norms, times = [], [], []
     skipped = np.zeros(starts, np.int64)
     rejected = np.zeros(starts, np.int64)
+    infeasible = np.zeros(starts, np.int64)
     dropped = diverged_total = 0
     t_start = time.perf_counter()
     compile_time = 0.0
     for it in range(steps + 1):
         # The last call only evaluates (its update is discarded): one compiled kernel.
-        state, info = _step(setup, state, batch, base_gains, base_hp,
-                            jnp.asarray(it / max(steps, 1), fdtype))
+        state, info = _step(setup, state, batch, base_gains, base_hp)
         values = np.asarray(info["value"], np.float64)
         if it == 0:
             compile_time = time.perf_counter() - t_start
@@ -677,9 +736,10 @@ def tune(
         if it < steps:
             skipped += np.asarray(info["skipped"])
             rejected += np.asarray(info["rejected"])
+            infeasible += np.asarray(info["infeasible"])
             norms.append(np.asarray(info["grad_norm"], np.float64))
         if callback is not None:
-            callback(it, values)
+            callback(it, np.asarray(state.best_value, np.float64))
     best_loss = np.asarray(state.best_value, np.float64)
     best_theta = jax.tree_util.tree_map(np.asarray, state.best_theta)
     history = np.stack(history)
@@ -716,7 +776,7 @@ def tune(
         rejected_steps=rejected, dropped_gradients=dropped, diverged_evaluations=diverged_total,
         grad_norms=np.stack(norms) if norms else np.zeros((0, starts)),
         times=np.asarray(times), compile_time=compile_time, setup=setup, seed=seed,
-        learning_rate=float(learning_rate))
+        learning_rate=float(learning_rate), infeasible_steps=infeasible)
 
 
 # ------------------------------------------------------------------ evaluation
@@ -1369,13 +1429,15 @@ def format_table(rows: list[dict], columns: Sequence[str] | None = None) -> str:
 
 
 def run_tune_spec(spec_path: str | Path, out_dir: str | Path, force: bool = False,
-                  verbose: bool = True) -> dict:
+                  verbose: bool = True, install: bool = False) -> dict:
     """Runs a tuning spec end to end: validate, build the variants, tune, write
     the gains TOML, the loss curve PNG and the held-out results table.
 
     Outputs in out_dir: tuned_gains.toml (a copy), loss_curve.png, heldout.csv,
-    summary.json. The spec's `tune.output` (relative to the spec file's folder)
-    receives the gains TOML too. When out_dir already holds a summary of the
+    summary.json. The spec's `tune.output` (relative to the spec file's folder,
+    usually a shipped file in sweeps/paper/) receives the gains TOML only with
+    `install=True` (`jaxmpc tune SPEC --install`); shipped files are never
+    replaced silently. When out_dir already holds a summary of the
     same spec (same text), it is returned without running (summary["cached"]);
     a summary of another spec raises FileExistsError unless `force`.
 
@@ -1412,9 +1474,13 @@ def run_tune_spec(spec_path: str | Path, out_dir: str | Path, force: bool = Fals
     objective = Objective(spec["objective"]["kind"], float(spec["objective"]["alpha"]))
     h = spec["hp_check"]
 
+    best_so_far = [np.inf]
+
     def progress(it, values):
+        # The best evaluated objective so far (over steps and starts): never increases.
+        best_so_far[0] = min(best_so_far[0], float(np.min(values)))
         if verbose and (it % max(1, o["steps"] // 10) == 0 or it == o["steps"]):
-            print(f"  step {it:5d}  best objective {np.min(values):.6g}", flush=True)
+            print(f"  step {it:5d}  best objective {best_so_far[0]:.6g}", flush=True)
 
     if verbose:
         print(f"tuning {cfg.plant}/{cfg.task}/{cfg.controller} on {len(train_rows)} variants, "
@@ -1471,7 +1537,7 @@ def run_tune_spec(spec_path: str | Path, out_dir: str | Path, force: bool = Fals
                 holdout_loss_tuned=float(np.mean(after["loss"][n_train:])))
     gains_copy = write_gains(out_dir / "tuned_gains.toml", result, meta)
     output = None
-    if t["output"]:
+    if t["output"] and install:
         output = Path(t["output"])
         if not output.is_absolute():
             output = spec.path.parent / output
@@ -1526,13 +1592,28 @@ def add_tune_arguments(parser) -> None:
                         help="overwrite an output folder that holds another spec's results, "
                              "or rerun the same spec")
     parser.add_argument("--quiet", "-q", action="store_true", help="print only the summary line")
+    parser.add_argument("--install", action="store_true",
+                        help="also replace the spec's tune.output (a shipped file in "
+                             "sweeps/paper/); without it only the output folder is written")
 
 
 def main_tune(args) -> int:
     """Runs `jaxmpc tune` from parsed arguments; returns the exit status."""
     out = args.out or str(Path("runs") / "tune" / Path(args.spec).stem)
+    from jaxmpc import search_run
+
+    if search_run.has_search(args.spec):
+        # A spec with [search]: Sobol screening of every static group, then refinement.
+        try:
+            search_run.run_search_spec(args.spec, out, install=getattr(args, "install", False),
+                                       force=args.force, verbose=not args.quiet)
+        except (ValueError, FileExistsError, RuntimeError) as e:
+            print(f"jaxmpc tune: error: {e}")
+            return 2
+        return 0
     try:
-        summary = run_tune_spec(args.spec, out, force=args.force, verbose=not args.quiet)
+        summary = run_tune_spec(args.spec, out, force=args.force, verbose=not args.quiet,
+                                install=getattr(args, "install", False))
     except (ValueError, FileExistsError) as e:
         print(f"jaxmpc tune: error: {e}")
         return 2

@@ -1,0 +1,384 @@
+"""`jaxmpc tune SPEC` for specs with a [search] table: screen, refine, check, write.
+
+A search spec is a tuning spec (`jaxmpc.tuning.load_spec`: [tune], [loss],
+[objective], [variants], [holdout]) plus:
+
+    [search]                      # ranges of the screened parameters
+    kp = [1.0, 3000.0]            # [lo, hi], log scale
+    tau_f = {range = [1e-4, 0.05], scale = "log"}
+    hp = {range = [1, 64], scale = "log"}     # MPC; lam = [1e-10, 1e-1] ...
+    fixed = {kd = 0.0}            # parameters held (not searched)
+    [search.static]               # static groups: every combination is one group
+    derivative = ["error", "measurement"]
+    anti_windup = ["clamp", "none"]
+    [budget]                      # jaxmpc.search.Budget fields
+    n_screen = 1024
+    top_k = 4
+    steps = 30
+    seed = 0                      # the Sobol scrambling seed
+    [constraints]                 # jaxmpc.constraints.Constraints fields
+    rho_margin = 0.005
+    tension_floor = 0.1
+
+Output (never silently overwriting): everything goes to the output folder
+(default runs/tune/<spec name>): tuned.toml, summary.json, screen_<group>.csv.
+The spec's `tune.output` (a shipped file in sweeps/paper/) is written only with
+`install=True` (`jaxmpc tune SPEC --install`).
+
+Reproducibility. The Sobol points are drawn from a seeded scrambled generator,
+the variants from PRNGKey(seed), and every compiled call has fixed shapes, so
+a rerun on the same machine, jax version and thread count reproduces the file
+bit for bit (tested on the pendulum spec). Across platforms, XLA's reductions
+(the sums over steps, the vmapped sums over variants) may be ordered
+differently; through the quantised encoders such rounding differences flip
+encoder counts, and the gradient refinement (chaotic: the loss is piecewise
+constant between count flips, with the straight-through gradient) may then
+follow a different path. `REPRO_RTOL` is the tolerance recorded in every file
+for the loss of a rerun on another platform.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import math
+import platform
+import shutil
+import time
+import tomllib
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxmpc import constraints as cons
+from jaxmpc import rollout as ro
+from jaxmpc import search as S
+from jaxmpc import tuning
+
+REPRO_RTOL = 0.05
+"""Relative loss tolerance for a rerun on another platform (see the module docstring)."""
+
+SECTIONS = ("search", "budget", "constraints")
+_BUDGET_KEYS = {f for f in S.Budget.__dataclass_fields__} | {"seed"}
+_CONSTRAINT_KEYS = {f for f in cons.Constraints.__dataclass_fields__}
+
+
+def _fail(source, where, got, expected):
+    raise ValueError(f"{source}: {where}: got {got!r}; expected {expected}")
+
+
+def _did_you_mean(key, allowed):
+    import difflib
+
+    m = difflib.get_close_matches(key, sorted(allowed), n=1)
+    return f" (did you mean {m[0]!r}?)" if m else ""
+
+
+def _parse_range(source, name, v) -> S.Range:
+    scale, integer = "log", False
+    if isinstance(v, dict):
+        extra = set(v) - {"range", "scale", "integer"}
+        if extra:
+            k = sorted(extra)[0]
+            _fail(source, f"search.{name}.{k}", k, "keys range, scale, integer"
+                  + _did_you_mean(k, {"range", "scale", "integer"}))
+        scale = v.get("scale", "log")
+        integer = v.get("integer", False)
+        v = v.get("range")
+    if (not isinstance(v, list) or len(v) != 2
+            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)):
+        _fail(source, f"search.{name}", v, "[lo, hi] (numbers) or {range = [lo, hi], scale = ...}")
+    if scale not in ("log", "linear"):
+        _fail(source, f"search.{name}.scale", scale, "'log' or 'linear'")
+    try:
+        return S.Range(float(v[0]), float(v[1]), scale == "log", bool(integer))
+    except ValueError as e:
+        _fail(source, f"search.{name}", v, str(e).split("expected ")[-1])
+
+
+def load_search_spec(path) -> dict:
+    """Parses and validates a search spec; returns dict(spec (tuning.TuneSpec of
+    the rest), space, static, fixed, budget (S.Budget), seed, constraints)."""
+    path = Path(path)
+    text = path.read_text()
+    source = path.name
+    try:
+        tree = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"{source}: not valid TOML: {e}") from None
+    extra = {k: tree.pop(k) for k in SECTIONS if k in tree}
+    if "search" not in extra:
+        raise ValueError(f"{source}: search: missing table [search] (the screened ranges)")
+    controller = tree.get("tune", {}).get("controller", "pid")
+    allowed = S.PID_PARAMS if controller == "pid" else S.MPC_PARAMS
+    static_allowed = S.PID_STATIC if controller == "pid" else S.MPC_STATIC
+    space, fixed, static = {}, {}, {}
+    for k, v in extra["search"].items():
+        if k == "static":
+            for sk, sv in v.items():
+                if sk not in static_allowed:
+                    _fail(source, f"search.static.{sk}", sk, f"one of {static_allowed}"
+                          + _did_you_mean(sk, static_allowed))
+                if not isinstance(sv, list) or not sv:
+                    _fail(source, f"search.static.{sk}", sv, "a non-empty list of choices")
+                static[sk] = sv
+        elif k == "fixed":
+            for fk, fv in v.items():
+                if fk not in allowed:
+                    _fail(source, f"search.fixed.{fk}", fk, f"one of {allowed}"
+                          + _did_you_mean(fk, allowed))
+                fixed[fk] = float(fv)
+        else:
+            if k not in allowed:
+                _fail(source, f"search.{k}", k, f"a parameter from {allowed}, 'static' or 'fixed'"
+                      + _did_you_mean(k, set(allowed) | {"static", "fixed"}))
+            space[k] = _parse_range(source, k, v)
+    if not space:
+        raise ValueError(f"{source}: search: got no ranges; expected at least one of {allowed}")
+    b = dict(extra.get("budget", {}))
+    for k in b:
+        if k not in _BUDGET_KEYS:
+            _fail(source, f"budget.{k}", k, f"one of {sorted(_BUDGET_KEYS)}"
+                  + _did_you_mean(k, _BUDGET_KEYS))
+    seed = int(b.pop("seed", 0))
+    budget = S.Budget(**b)
+    c = dict(extra.get("constraints", {}))
+    for k in c:
+        if k not in _CONSTRAINT_KEYS:
+            _fail(source, f"constraints.{k}", k, f"one of {sorted(_CONSTRAINT_KEYS)}"
+                  + _did_you_mean(k, _CONSTRAINT_KEYS))
+    constraints = cons.Constraints(**c)
+    values = tuning.validate_spec(tree, source)
+    digest = hashlib.sha256(text.encode()).hexdigest()[:16]
+    spec = tuning.TuneSpec(path, values, digest)
+    groups = S.expand_groups(static) if static else ()
+    for g in groups:
+        try:
+            tuning._spec_cfg(spec).replace(**g)
+        except ValueError as e:
+            raise ValueError(f"{source}: search.static: {e}") from None
+    return dict(spec=spec, space=space, static=static, groups=groups, fixed=fixed,
+                budget=budget, seed=seed, constraints=constraints, text=text)
+
+
+def has_search(path) -> bool:
+    try:
+        return "search" in tomllib.loads(Path(path).read_text())
+    except (OSError, tomllib.TOMLDecodeError):
+        return False
+
+
+def build_problem(s: dict) -> tuple[S.Problem, list]:
+    spec = s["spec"]
+    t = spec["tune"]
+    if t["dtype"] == "float64" and not jax.config.jax_enable_x64:
+        jax.config.update("jax_enable_x64", True)
+    dtype = jnp.dtype(t["dtype"])
+    cfg = tuning._spec_cfg(spec)
+    base = tuning.cast(ro.default_scenario(cfg), dtype)
+    batch, rows = tuning._variants_of(cfg, spec["variants"], base)
+    loss = tuning.LossWeights(**{k: (None if v is None else float(v))
+                                 for k, v in spec["loss"].items()})
+    objective = tuning.Objective(spec["objective"]["kind"], float(spec["objective"]["alpha"]))
+    problem = S.Problem(cfg, batch, s["space"], s["groups"], loss, objective,
+                        s["constraints"], s["fixed"])
+    return problem, rows
+
+
+def _initial(s: dict, problem: S.Problem):
+    """The controller the spec's tune.output currently holds (the shipped one),
+    or the starting gains / paper horizon: the 'before' of the report."""
+    spec = s["spec"]
+    cfg = problem.cfg
+    out = spec["tune"]["output"]
+    path = None if not out else (Path(out) if Path(out).is_absolute() else spec.path.parent / out)
+    if cfg.controller == "pid":
+        if path is not None and path.exists():
+            try:
+                gains, extra = tuning.load_gains(path, cfg.n_joints)
+                group = {k: extra[k] for k in ("derivative", "anti_windup") if k in extra}
+                return ({k: np.asarray(v).tolist() for k, v in gains._asdict().items()}, group,
+                        f"shipped {path.name}")
+            except ValueError:
+                pass
+        kp, ki, kd = ro.STARTING_GAINS[(cfg.plant, cfg.task)]
+        return dict(kp=kp, ki=ki, kd=kd, tau_f=0.0, kb=0.0), {}, "STARTING_GAINS"
+    sc = ro.default_scenario(cfg)
+    return dict(hp=float(sc.mpc.Hp)), {}, "paper H_p, closed form, linear, prediction"
+
+
+def _toml_params(cfg, group, params, fixed):
+    n = cfg.n_joints
+    if cfg.controller == "pid":
+        vals = {"tau_f": 0.0, "kb": 0.0, **fixed, **params}
+        table = {k: np.broadcast_to(np.asarray(vals[k], np.float64), (n,)).tolist()
+                 for k in ("kp", "ki", "kd", "tau_f", "kb")}
+        g = cfg.replace(**group)
+        table.update(derivative=g.derivative, anti_windup=g.anti_windup)
+        return {"pid": table}
+    g = cfg.replace(**group)
+    vals = {**fixed, **params}
+    table = dict(Hp=float(vals["hp"]), lam=float(vals.get("lam", 0.0)),
+                 Hc=0 if g.Hc is None else int(g.Hc), reference=g.reference,
+                 disturbance=g.disturbance, predictor=g.predictor)
+    return {"mpc": table}
+
+
+def write_result(path, s: dict, problem: S.Problem, res: S.SearchResult, meta: dict) -> Path:
+    """The tuned controller as TOML: [pid] or [mpc], [constraints], [criterion],
+    [budget], [search] (per-group screening bests), [metadata]."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cfg = problem.cfg
+    best, ch = res.best, res.check
+    tables = _toml_params(cfg, best.group, best.params, problem.fixed)
+    c = problem.constraints
+    tables["constraints"] = dict(
+        rho=ch.rho, rho_max=c.rho_max, rho_margin=c.rho_margin,
+        min_tension=float(np.min(ch.min_tension)) if cfg.plant == "cable_robot" else None,
+        tension_floor=c.tension_floor if cfg.plant == "cable_robot" else None,
+        diverged_variants=int(np.sum(ch.diverged)), feasible=ch.feasible,
+        edges=", ".join(f"{k}:{v}" for k, v in sorted(res.edges.items())) or "none")
+    tables["criterion"] = dict(
+        loss=ch.objective, loss_description=problem.loss.describe(),
+        objective=problem.objective.kind, duration=cfg.duration, quantize=cfg.quantize,
+        variants=problem.n_variants, end_speed=ch.end_speed, end_error=ch.end_error,
+        settled_at_window_end=ch.settled,
+        loss_before=None if res.initial is None else res.initial.objective,
+        rho_before=None if res.initial is None else res.initial.rho,
+        min_tension_before=(None if res.initial is None or cfg.plant != "cable_robot"
+                            else float(np.min(res.initial.min_tension))),
+        before=meta.get("initial_source"))
+    if res.hp_neighbours:
+        tables["criterion"]["hp_neighbours"] = json.dumps(
+            {str(k): float(v) for k, v in res.hp_neighbours.items()})
+    b = res.budget
+    tables["budget"] = dict(
+        rollouts=b["rollouts"], gradient_evaluations=b["gradient_evaluations"],
+        screen_candidates=b["screen_candidates"], groups=b["groups"],
+        wall_s_without_compile=round(b["wall_s_without_compile"], 1),
+        compile_s=round(b["compile_s"], 1), wall_s_total=round(b["wall_s_total"], 1),
+        n_screen=s["budget"].n_screen, top_k=s["budget"].top_k,
+        refine_groups=s["budget"].refine_groups, steps=s["budget"].steps,
+        learning_rate=s["budget"].learning_rate, local_screen=s["budget"].local_screen,
+        rho_check=str(s["budget"].rho_check), seed=s["seed"])
+    # Best feasible screened objective per static group (quoted keys: they hold '=' and ',').
+    tables["search"] = {json.dumps(r["group"]): float(r["best_objective"]) for r in res.groups}
+    tables["metadata"] = dict(
+        plant=cfg.plant, task=cfg.task, controller=cfg.controller, source=best.source,
+        group=S.group_name(best.group), spec=meta["spec"], spec_digest=meta["spec_digest"],
+        jax_version=jax.__version__, platform=platform.platform(),
+        machine=platform.machine(), repro_rtol=REPRO_RTOL,
+        repro_note="bit for bit on the same platform; else loss within repro_rtol "
+                   "(XLA reduction order, quantiser flips, chaotic refinement)")
+    header = ("Tuned by jaxmpc.search (Sobol screening of every static group, gradient\n"
+              "refinement, constraints checked at the end). Wall times vary run to run; the\n"
+              "gains and losses are reproducible (see [metadata]).")
+    text = tuning.dump_toml(tables, header)
+    path.write_text(text)
+    return path
+
+
+def _strip_times(text: str) -> str:
+    return "\n".join(l for l in text.splitlines()
+                     if not l.split("=")[0].strip() in ("wall_s_without_compile", "compile_s",
+                                                         "wall_s_total", "spec"))
+
+
+def run_search_spec(spec_path, out_dir, *, install: bool = False, force: bool = False,
+                    verbose: bool = True) -> dict:
+    """Runs a search spec; writes into out_dir; installs into tune.output only
+    with install=True. Returns the summary dict."""
+    s = load_search_spec(spec_path)
+    spec = s["spec"]
+    out_dir = Path(out_dir)
+    summary_path = out_dir / "summary.json"
+    if summary_path.exists() and not force:
+        old = json.loads(summary_path.read_text())
+        if old.get("spec_digest") == spec.digest:
+            old["cached"] = True
+            return old
+        raise FileExistsError(f"{out_dir}: holds the results of another spec "
+                              f"({old.get('spec')}); use --force to overwrite")
+    problem, rows = build_problem(s)
+    init, init_group, init_source = _initial(s, problem)
+    if verbose:
+        cfg = problem.cfg
+        print(f"search {cfg.plant}/{cfg.task}/{cfg.controller}: {len(problem.all_groups())} "
+              f"groups x {s['budget'].n_screen} candidates on {problem.n_variants} variants",
+              flush=True)
+    res = S.search(problem, s["budget"], seed=s["seed"], initial=init,
+                   initial_group=init_group, verbose=verbose)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    meta = dict(spec=str(spec.path), spec_digest=spec.digest, initial_source=init_source)
+    tuned = write_result(out_dir / "tuned.toml", s, problem, res, meta)
+    for name, sr in res.screens.items():
+        safe = name.replace("=", "-").replace(",", "_")
+        with open(out_dir / f"screen_{safe}.csv", "w", newline="") as f:
+            w = csv.writer(f)
+            keys = sorted(sr.params)
+            w.writerow(keys + ["objective", "rho", "min_tension", "diverged", "feasible"])
+            for i in range(sr.objective.shape[0]):
+                w.writerow([sr.params[k][i] for k in keys] + [
+                    sr.objective[i], sr.rho[i], float(np.min(sr.min_tension[i])),
+                    bool(np.any(sr.diverged[i])), bool(sr.feasible[i])])
+    installed = None
+    t = spec["tune"]
+    if install and t["output"]:
+        target = Path(t["output"])
+        if not target.is_absolute():
+            target = spec.path.parent / target
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(tuned, target)
+        installed = str(target)
+    summary = dict(
+        spec=str(spec.path), spec_digest=spec.digest, cached=False, tuned=str(tuned),
+        installed=installed, best=dict(group=res.best.group, params=res.best.params,
+                                       source=res.best.source),
+        loss=res.check.objective, rho=res.check.rho,
+        min_tension=float(np.min(res.check.min_tension)), feasible=res.check.feasible,
+        settled=res.check.settled, end_speed=res.check.end_speed,
+        end_error=res.check.end_error, edges=res.edges,
+        initial=None if res.initial is None else dict(
+            source=init_source, loss=res.initial.objective, rho=res.initial.rho,
+            min_tension=float(np.min(res.initial.min_tension)),
+            feasible=res.initial.feasible),
+        groups=res.groups, budget=res.budget)
+    summary_path.write_text(json.dumps(summary, indent=1, default=float))
+    if verbose:
+        b = res.budget
+        print(f"loss {summary['initial']['loss'] if summary['initial'] else float('nan'):.6g} "
+              f"({init_source}) -> {summary['loss']:.6g}; rho {summary['rho']:.5f}; "
+              f"min tension {summary['min_tension']:.4g}; settled {summary['settled']}; "
+              f"edges {res.edges or 'none'}")
+        print(f"budget: {b['rollouts']} rollouts, {b['gradient_evaluations']} gradient "
+              f"evaluations, {b['wall_s_without_compile']:.1f} s + {b['compile_s']:.1f} s "
+              f"compile ({b['wall_s_total']:.1f} s total)")
+        print(f"written to {tuned}" + (f"; installed as {installed}" if installed else
+                                       " (shipped file untouched; --install replaces it)"))
+    return summary
+
+
+def same_result(a, b, rtol: float = 0.0) -> bool:
+    """Whether two tuned.toml files agree (times ignored): bit for bit with
+    rtol = 0, else every number within rtol."""
+    ta, tb = _strip_times(Path(a).read_text()), _strip_times(Path(b).read_text())
+    if rtol == 0:
+        return ta == tb
+    A, B = tomllib.loads(ta), tomllib.loads(tb)
+    ok = True
+    for sec in ("pid", "mpc", "criterion"):
+        for k, v in A.get(sec, {}).items():
+            w = B.get(sec, {}).get(k)
+            if isinstance(v, (int, float)) and not isinstance(v, bool):
+                ok &= isinstance(w, (int, float)) and math.isclose(v, w, rel_tol=rtol, abs_tol=1e-12)
+            elif isinstance(v, list):
+                ok &= isinstance(w, list) and np.allclose(v, w, rtol=rtol)
+    return bool(ok)
+
+
+__all__ = ["REPRO_RTOL", "build_problem", "has_search", "load_search_spec", "run_search_spec",
+           "same_result", "write_result"]
