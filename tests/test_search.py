@@ -1,0 +1,248 @@
+"""Global screening + constrained refinement (jaxmpc.search, jaxmpc.constraints).
+
+Fast: the pendulum on short windows (float64 from conftest). The shipped gains
+files are checked from what they record (cheap), and the pendulum ones are
+re-evaluated; the robot re-evaluation compiles the robot's rollout and
+Jacobian (minutes on two cores) and runs only with JAXMPC_SLOW=1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tomllib
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxmpc import constraints as cons
+from jaxmpc import pid, rollout as R
+from jaxmpc import search as S
+from jaxmpc import search_run, tuning
+
+ROOT = Path(__file__).resolve().parents[1]
+SWEEPS = ROOT / "sweeps"
+
+# A screened objective and a single rollout of the same candidate run the same
+# float64 arithmetic, vmapped or not; XLA may fuse the two graphs differently,
+# which moves the sse by rounding only (1e-12 relative), unless a rounding flip
+# moves an encoder count (none on this unsaturated, noise-free 0.5 s run).
+SCREEN_RTOL = 1e-9
+
+
+def _experiment():
+    e = R.default_scenario(R.LoopConfig(plant="pendulum", task="velocity")).reference
+    return e.__class__(horizon_velocity=e.horizon_velocity,
+                       velocity_steps=jnp.asarray([0.5, 1.0], e.velocity_steps.dtype),
+                       step_duration=jnp.asarray(0.25, e.step_duration.dtype))
+
+
+def _problem(duration=0.5, groups=({"anti_windup": "clamp"},), constraints=cons.Constraints(),
+             quantize=True):
+    cfg = R.LoopConfig(plant="pendulum", task="velocity", controller="pid", duration=duration,
+                       quantize=quantize)
+    base = R.default_scenario(cfg)._replace(reference=_experiment())
+    batch, _ = tuning.make_variants(cfg, payloads=[0.0, 0.05], base=base)
+    space = {"kp": S.Range(0.1, 300.0), "ki": S.Range(1.0, 1e5)}
+    return S.Problem(cfg, batch, space, groups, constraints=constraints,
+                     fixed={"kd": 0.0, "tau_f": 0.0})
+
+
+def test_screen_equals_per_candidate_rollouts():
+    prob = _problem()
+    group = prob.groups[0]
+    cands = S.sobol(prob.space, ("kp", "ki"), 8, seed=3)
+    res = S.screen(prob, group, cands, rho=True)
+    cfg = prob.group_cfg(group)
+    for i in range(8):
+        losses, rhos = [], []
+        for v in range(prob.n_variants):
+            sc = jax.tree_util.tree_map(lambda x: x[v], prob.batch)
+            g = sc.pid._replace(kp=jnp.full(1, cands["kp"][i]), ki=jnp.full(1, cands["ki"][i]),
+                                kd=jnp.zeros(1), tau_f=jnp.zeros(1))
+            sc = sc._replace(pid=g)
+            m = R.rollout(cfg, sc)
+            losses.append(float(m.sse))
+            rhos.append(float(cons.rho_of(cfg, sc)))
+            np.testing.assert_allclose(res.min_tension[i, v], float(m.min_tension))
+            assert bool(res.diverged[i, v]) == bool(m.diverged)
+        np.testing.assert_allclose(res.loss[i], losses, rtol=SCREEN_RTOL)
+        np.testing.assert_allclose(res.objective[i], np.mean(losses), rtol=SCREEN_RTOL)
+        np.testing.assert_allclose(res.rho[i], max(rhos), rtol=1e-9)
+
+
+def test_rho_matches_stability_module():
+    from jaxmpc import stability as st
+
+    cfg = R.LoopConfig(plant="pendulum", task="velocity", controller="pid", quantize=False)
+    sc = R.default_scenario(cfg)
+    lin = st.linearise(cfg, sc)
+    ref, _ = st.spectral_radius(np.asarray(lin.J), drop=1)
+    np.testing.assert_allclose(float(cons.rho_of(cfg, sc)), float(ref), rtol=1e-9)
+
+
+def test_search_finds_known_optimum_from_bad_start():
+    """Pendulum PI, 0.5 s window, exact encoders (a smooth loss: with quantised
+    encoders it is piecewise constant at the 1e-2 level, and "the optimum" is
+    not defined to 0.1 %): a dense 48 x 48 log grid of the stable points is
+    the reference optimum. From the bad start (kp = 0.2, ki = 2) the gradient
+    tuner alone stays far off; the search reaches the grid's optimum."""
+    prob = _problem(constraints=cons.Constraints(rho_margin=0.0, tension_floor=-np.inf),
+                    quantize=False)
+    group = prob.groups[0]
+    g = np.exp(np.linspace(np.log(0.1), np.log(300.0), 48))
+    h = np.exp(np.linspace(np.log(1.0), np.log(1e5), 48))
+    KP, KI = np.meshgrid(g, h, indexing="ij")
+    grid = S.screen(prob, group, {"kp": KP.ravel(), "ki": KI.ravel()}, rho=True)
+    grid_best = float(np.min(grid.objective[grid.feasible]))  # stable (rho <= 1), no divergence
+
+    bad = {"kp": 0.2, "ki": 2.0}
+    bad_loss = S.check(prob, group, bad).objective
+    assert bad_loss > 5 * grid_best
+    cfg = prob.group_cfg(group)
+    start = tuning.tune(cfg, prob.batch, tunable=("kp", "ki"), gains=pid.PIDGains(
+        jnp.full(1, 0.2), jnp.full(1, 2.0), jnp.zeros(1), jnp.zeros(1), jnp.zeros(1)),
+        steps=10, learning_rate=0.1)
+    assert start.loss > 1.5 * grid_best  # the local tuner from the bad start stays far off
+
+    out = S.search(prob, S.Budget(n_screen=256, top_k=2, refine_groups=1, steps=10),
+                   initial=bad, initial_group=group, verbose=False)
+    assert out.best.loss <= 1.001 * grid_best
+    assert out.initial.objective == pytest.approx(bad_loss)
+    assert out.check.feasible and out.check.rho < 1
+    assert not out.edges, out.edges
+    b = out.budget
+    assert b["screen_candidates"] == 256 and b["gradient_evaluations"] == 11 * 2 * 2
+    assert b["rollouts"] >= 256 * 2
+
+
+def test_constraints_reject_unstable_candidates():
+    prob = _problem(constraints=cons.Constraints(rho_margin=0.12))  # rho <= 0.88: binding
+    res = S.screen(prob, prob.groups[0], S.sobol(prob.space, ("kp", "ki"), 64, seed=0),
+                   rho=True)
+    assert np.all(res.rho[res.feasible] <= 0.88)
+    assert np.any(~res.feasible)
+    out = S.search(prob, S.Budget(n_screen=64, top_k=2, refine_groups=1, steps=4),
+                   verbose=False)
+    assert out.check.rho <= 0.88 and out.check.feasible
+
+
+def test_ranges_edges_and_groups():
+    r = S.Range(1.0, 100.0)
+    assert r.at_edge(1.01) == "lo" and r.at_edge(99.0) == "hi" and r.at_edge(10.0) is None
+    assert np.all((r.from_unit(np.linspace(0, 1, 11)) >= 1) & (r.from_unit(np.linspace(0, 1, 11)) <= 100))
+    g = S.expand_groups({"reference": ["linear", "preview"], "Hc": ["none", 2]})
+    assert {"reference": "preview", "Hc": 2} not in g and len(g) == 3
+    c = S.sobol({"kp": r, "ki": r}, ("kp", "ki"), 100, seed=0)
+    assert c["kp"].shape == (128,)
+    np.testing.assert_array_equal(c["kp"], S.sobol({"kp": r, "ki": r}, ("kp", "ki"), 100,
+                                                   seed=0)["kp"])
+
+
+SPEC = """
+[tune]
+plant = "pendulum"
+task = "velocity"
+controller = "pid"
+duration = 0.5
+quantize = true
+dtype = "float64"
+output = "gains/tuned.toml"
+
+[variants]
+payload = [0.0]
+
+[search]
+kp = [0.1, 300.0]
+ki = [1.0, 1.0e5]
+fixed = {kd = 0.0}
+
+[budget]
+n_screen = 64
+top_k = 2
+refine_groups = 1
+steps = 3
+"""
+
+
+def test_search_spec_writes_output_folder_only_and_reproduces(tmp_path):
+    spec = tmp_path / "s.toml"
+    spec.write_text(SPEC)
+    a = search_run.run_search_spec(spec, tmp_path / "a", verbose=False)
+    assert not (tmp_path / "gains" / "tuned.toml").exists()  # never installed silently
+    b = search_run.run_search_spec(spec, tmp_path / "b", install=True, verbose=False)
+    installed = tmp_path / "gains" / "tuned.toml"
+    assert installed.exists() and b["installed"] == str(installed)
+    # Bit for bit on this machine (wall times aside).
+    assert search_run.same_result(tmp_path / "a" / "tuned.toml", installed)
+    gains, extra = tuning.load_gains(installed, 1)
+    tree = tomllib.loads(installed.read_text())
+    assert tree["constraints"]["rho"] <= tree["constraints"]["rho_max"]
+    assert tree["budget"]["rollouts"] > 0 and "wall_s_total" in tree["budget"]
+    assert tree["criterion"]["settled_at_window_end"] is True
+    np.testing.assert_allclose(gains.kp, a["best"]["params"]["kp"])
+    # The CLI: same spec and folder again is cached; a typo is named, with a suggestion.
+    parser = argparse.ArgumentParser()
+    tuning.add_tune_arguments(parser)
+    assert tuning.main_tune(parser.parse_args([str(spec), "--out", str(tmp_path / "a"), "-q"])) == 0
+    spec.write_text(SPEC.replace("top_k = 2", "topk = 2"))
+    with pytest.raises(ValueError, match=r"budget.topk.*did you mean 'top_k'"):
+        search_run.load_search_spec(spec)
+    spec.write_text(SPEC.replace("ki = [1.0, 1.0e5]", "kii = [1.0, 1.0e5]"))
+    with pytest.raises(ValueError, match=r"search.kii.*did you mean 'ki'"):
+        search_run.load_search_spec(spec)
+
+
+def test_tune_progress_never_increases():
+    prob = _problem()
+    cfg = prob.group_cfg(prob.groups[0])
+    seen = []
+    tuning.tune(cfg, prob.batch, tunable=("kp", "ki"), steps=8, starts=3, spread=1.0,
+                learning_rate=0.5, callback=lambda it, best: seen.append(np.min(best)))
+    assert np.all(np.diff(seen) <= 0)
+
+
+def _shipped():
+    out = []
+    for spec in sorted(SWEEPS.glob("tune_*.toml")):
+        if not search_run.has_search(spec):
+            continue
+        t = tomllib.loads(spec.read_text())["tune"]
+        out.append((spec, spec.parent / t["output"]))
+    return out
+
+
+@pytest.mark.parametrize("spec, gains", _shipped(), ids=lambda p: Path(p).name)
+def test_shipped_gains_satisfy_constraints(spec, gains):
+    """Every shipped tuned file records rho < 1 - margin, tension above the floor
+    (robot), no diverged variant and a window that ends settled; the pendulum's
+    are re-evaluated here (the robot's with JAXMPC_SLOW=1)."""
+    assert gains.exists(), f"{gains} missing: run jaxmpc tune {spec} --install"
+    tree = tomllib.loads(gains.read_text())
+    c = tree["constraints"]
+    assert c["feasible"] and c["rho"] <= c["rho_max"] < 1 and c["diverged_variants"] == 0
+    if tree["metadata"]["plant"] == "cable_robot":
+        assert c["min_tension"] >= c["tension_floor"] > 0
+    assert tree["criterion"]["settled_at_window_end"]
+    assert tree["metadata"]["spec_digest"] == search_run.load_search_spec(spec)["spec"].digest
+    if tree["metadata"]["plant"] == "cable_robot" and not os.environ.get("JAXMPC_SLOW"):
+        return
+    s = search_run.load_search_spec(spec)
+    prob, _ = search_run.build_problem(s)
+    ctrl = tree.get("pid") or tree["mpc"]
+    if "pid" in tree:
+        group = {"derivative": ctrl["derivative"], "anti_windup": ctrl["anti_windup"]}
+        params = {k: ctrl[k] for k in ("kp", "ki", "kd", "tau_f", "kb")}
+    else:
+        group = {"reference": ctrl["reference"], "disturbance": ctrl["disturbance"],
+                 "Hc": None if ctrl["Hc"] == 0 else ctrl["Hc"]}
+        params = {"hp": ctrl["Hp"]} | ({"lam": ctrl["lam"]} if ctrl["Hc"] else {})
+    ch = S.check(prob, group, params)
+    assert ch.rho <= c["rho_max"] and not np.any(ch.diverged) and ch.settled
+    assert np.min(ch.min_tension) >= s["constraints"].tension_floor
+    # The recorded loss within the file's own tolerance (float32 tuning, float64 here).
+    assert ch.objective == pytest.approx(tree["criterion"]["loss"],
+                                         rel=tree["metadata"]["repro_rtol"])
