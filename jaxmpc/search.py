@@ -582,6 +582,8 @@ def _refine_gradient(problem: Problem, group: dict, starts: list[dict], budget: 
     info = dict(gradient_evaluations=int(res.history.size) * n_var,
                 refine_wall_s=float(res.times[-1]) if len(res.times) else 0.0,
                 refine_compile_s=float(res.compile_time),
+                start_values=[float(x) for x in res.history[0]],
+                final_values=[float(x) for x in res.final_losses],
                 rejected_steps=int(np.sum(res.rejected_steps)),
                 infeasible_steps=int(np.sum(res.infeasible_steps)),
                 skipped_steps=int(np.sum(res.skipped_steps)))
@@ -664,7 +666,9 @@ def search(problem: Problem, budget: Budget = Budget(), *, seed: int = 0,
             refine_info.append(dict(group=r["group"], **info))
             refined += cands
             log(f"  refine {r['group']} (gradient, {len(starts)} starts x {budget.steps} steps): "
-                f"{min((c.loss for c in cands), default=np.inf):.6g}; "
+                f"{min((c.loss for c in cands), default=np.inf):.6g} (starts at "
+                f"{', '.join(f'{v:.4g}' for v in info['start_values'])}; "
+                f"{info['infeasible_steps']} infeasible, {info['rejected_steps']} rejected steps); "
                 f"{info['refine_wall_s']:.1f} s + {info['refine_compile_s']:.1f} s compile")
         names = active_params(problem, group)
         no_grad = [k for k in names if k == "lam" or (k == "hp" and hp_is_integer(cfg))]

@@ -425,7 +425,9 @@ def _step(setup: _Setup, state: TrainState, batch, base_gains, base_hp):
     Per start: a point with more diverged variants than the best point, an
     objective above `reject_factor` x best, or (with `setup.constraints`) a
     point that breaks a constraint, is rejected: the start returns to its best
-    point and its step scale halves (its optax state is kept). A non-finite
+    point and its step scale halves (its optax state is kept). A start with no
+    feasible point yet keeps stepping from an infeasible one, recording no best
+    (its best stays inf until it finds a feasible point). A non-finite
     gradient skips the step (`optax.apply_if_finite`). Otherwise the clipped
     (scheduled) optax update, times the scale, is applied.
     """
@@ -440,8 +442,12 @@ def _step(setup: _Setup, state: TrainState, batch, base_gains, base_hp):
         infeasible = jnp.zeros((), bool)
         if setup.constraints is not None:
             infeasible = _violates(setup, theta, batch, base_gains, base_hp, aux)
-        reject = (n_div > st.best_diverged) | (value > factor * st.best_value) | infeasible
-        better = ~reject & (value < st.best_value)
+        # An infeasible point is undone once the start has a feasible best; before
+        # that (an infeasible start) the start keeps stepping, but records no best.
+        has_best = jnp.isfinite(st.best_value)
+        reject = ((n_div > st.best_diverged) | (value > factor * st.best_value)
+                  | (infeasible & has_best))
+        better = ~reject & ~infeasible & (value < st.best_value)
         pick = lambda c, a, b: jax.tree_util.tree_map(  # noqa: E731
             lambda x, y: jnp.where(c, x, y), a, b)
         best_theta = pick(better, theta, st.best_theta)
