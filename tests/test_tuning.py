@@ -126,7 +126,7 @@ def spec_run(tmp_path_factory):
     root = tmp_path_factory.mktemp("tune")
     spec = root / "tune.toml"
     spec.write_text(SPEC)
-    summary = tuning.run_tune_spec(spec, root / "out", verbose=False)
+    summary = tuning.run_tune_spec(spec, root / "out", verbose=False, install=True)
     return spec, root, summary
 
 
