@@ -600,8 +600,9 @@ def search(problem: Problem, budget: Budget = Budget(), *, seed: int = 0,
       problem: the Problem.
       budget: the Budget (equal for the controllers being compared).
       seed: the Sobol scrambling seed (group g uses seed + g).
-      initial, initial_group: a starting controller to report (e.g. the shipped
-        gains); it is also a candidate (if feasible and best, it is kept).
+      initial, initial_group: a baseline controller to report (e.g. the shipped
+        gains); it is evaluated and checked, not searched from (the search does
+        not depend on it).
     """
     t_all = time.perf_counter()
     dtype = problem.batch.model.mass.dtype

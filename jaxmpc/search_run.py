@@ -8,6 +8,7 @@ A search spec is a tuning spec (`jaxmpc.tuning.load_spec`: [tune], [loss],
     tau_f = {range = [1e-4, 0.05], scale = "log"}
     hp = {range = [1, 64], scale = "log"}     # MPC; lam = [1e-10, 1e-1] ...
     fixed = {kd = 0.0}            # parameters held (not searched)
+    before = "paper/previous/tuned_pid_robot_position.toml"   # the baseline reported
     [search.static]               # static groups: every combination is one group
     derivative = ["error", "measurement"]
     anti_windup = ["clamp", "none"]
@@ -115,7 +116,7 @@ def load_search_spec(path) -> dict:
     controller = tree.get("tune", {}).get("controller", "pid")
     allowed = S.PID_PARAMS if controller == "pid" else S.MPC_PARAMS
     static_allowed = S.PID_STATIC if controller == "pid" else S.MPC_STATIC
-    space, fixed, static = {}, {}, {}
+    space, fixed, static, before = {}, {}, {}, None
     for k, v in extra["search"].items():
         if k == "static":
             for sk, sv in v.items():
@@ -125,6 +126,13 @@ def load_search_spec(path) -> dict:
                 if not isinstance(sv, list) or not sv:
                     _fail(source, f"search.static.{sk}", sv, "a non-empty list of choices")
                 static[sk] = sv
+        elif k == "before":
+            if not isinstance(v, str) or not v.endswith(".toml"):
+                _fail(source, "search.before", v, "a path to a gains .toml (relative to the spec)")
+            p = Path(v) if Path(v).is_absolute() else path.parent / v
+            if not p.exists():
+                _fail(source, "search.before", v, "an existing file")
+            before = p
         elif k == "fixed":
             for fk, fv in v.items():
                 if fk not in allowed:
@@ -160,7 +168,7 @@ def load_search_spec(path) -> dict:
             tuning._spec_cfg(spec).replace(**g)
         except ValueError as e:
             raise ValueError(f"{source}: search.static: {e}") from None
-    return dict(spec=spec, space=space, static=static, groups=groups, fixed=fixed,
+    return dict(spec=spec, space=space, static=static, groups=groups, fixed=fixed, before=before,
                 budget=budget, seed=seed, constraints=constraints, text=text)
 
 
@@ -189,19 +197,18 @@ def build_problem(s: dict) -> tuple[S.Problem, list]:
 
 
 def _initial(s: dict, problem: S.Problem):
-    """The controller the spec's tune.output currently holds (the shipped one),
-    or the starting gains / paper horizon: the 'before' of the report."""
-    spec = s["spec"]
+    """The 'before' of the report: the gains file named by `[search] before`
+    (fixed, so a rerun reproduces the file), else STARTING_GAINS / the paper's
+    horizon under the closed-form linear law."""
     cfg = problem.cfg
-    out = spec["tune"]["output"]
-    path = None if not out else (Path(out) if Path(out).is_absolute() else spec.path.parent / out)
+    path = s.get("before")
     if cfg.controller == "pid":
         if path is not None and path.exists():
             try:
                 gains, extra = tuning.load_gains(path, cfg.n_joints)
                 group = {k: extra[k] for k in ("derivative", "anti_windup") if k in extra}
                 return ({k: np.asarray(v).tolist() for k, v in gains._asdict().items()}, group,
-                        f"shipped {path.name}")
+                        f"{path.parent.name}/{path.name}")
             except ValueError:
                 pass
         kp, ki, kd = ro.STARTING_GAINS[(cfg.plant, cfg.task)]
@@ -288,6 +295,17 @@ def _strip_times(text: str) -> str:
                                                          "wall_s_total", "spec"))
 
 
+def _install(spec, tuned: Path) -> str | None:
+    """Copies a tuned.toml to the spec's tune.output (relative to the spec)."""
+    out = spec["tune"]["output"]
+    if not out:
+        return None
+    target = Path(out) if Path(out).is_absolute() else spec.path.parent / out
+    target.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(tuned, target)
+    return str(target)
+
+
 def run_search_spec(spec_path, out_dir, *, install: bool = False, force: bool = False,
                     verbose: bool = True) -> dict:
     """Runs a search spec; writes into out_dir; installs into tune.output only
@@ -300,6 +318,11 @@ def run_search_spec(spec_path, out_dir, *, install: bool = False, force: bool = 
         old = json.loads(summary_path.read_text())
         if old.get("spec_digest") == spec.digest:
             old["cached"] = True
+            if install:  # install the folder's result of this very spec (no rerun)
+                old["installed"] = _install(spec, Path(old["tuned"]))
+                if verbose:
+                    print(f"{out_dir}: cached result of this spec; installed as "
+                          f"{old['installed']}")
             return old
         raise FileExistsError(f"{out_dir}: holds the results of another spec "
                               f"({old.get('spec')}); use --force to overwrite")
@@ -325,15 +348,7 @@ def run_search_spec(spec_path, out_dir, *, install: bool = False, force: bool = 
                 w.writerow([sr.params[k][i] for k in keys] + [
                     sr.objective[i], sr.rho[i], float(np.min(sr.min_tension[i])),
                     bool(np.any(sr.diverged[i])), bool(sr.feasible[i])])
-    installed = None
-    t = spec["tune"]
-    if install and t["output"]:
-        target = Path(t["output"])
-        if not target.is_absolute():
-            target = spec.path.parent / target
-        target.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(tuned, target)
-        installed = str(target)
+    installed = _install(spec, tuned) if install else None
     summary = dict(
         spec=str(spec.path), spec_digest=spec.digest, cached=False, tuned=str(tuned),
         installed=installed, best=dict(group=res.best.group, params=res.best.params,

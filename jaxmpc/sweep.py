@@ -106,7 +106,9 @@ class SweepSpec:
       grid: {axis: tuple of values} (cartesian product).
       samples: Monte-Carlo draws per grid point.
       random: {axis: Distribution}.
-      pid_gains: {"kp", "ki", "kd", "tau_f"} lists (per joint or scalar), or None.
+      pid_gains: {"kp", "ki", "kd", "tau_f", "kb"} lists (per joint or scalar), or None.
+        A gains_file's derivative / anti_windup modes are NOT read here: set
+        them in [loop] (they must match the modes the gains were tuned with).
       loop: extra LoopConfig fields.
       chunk_size: variants per compiled call.
       source: the spec's text (stored beside the results).
@@ -139,7 +141,7 @@ _LOOP_TYPES = {"quantize": bool, "fk_iterations": int, "error_bound": (int, floa
                "settle_band": (int, float), "hp_max": int, "predictor": str, "derivative": str,
                "anti_windup": str, "Hc": int}
 _LOOP_KEYS = set(_LOOP_TYPES)
-_PID_KEYS = {"gains_file", "kp", "ki", "kd", "tau_f"}
+_PID_KEYS = {"gains_file", "kp", "ki", "kd", "tau_f", "kb"}
 
 
 def _fail(field_name: str, msg: str):
@@ -306,8 +308,8 @@ def _parse_pid(table: dict, plant: str, base_dir: Path | None) -> dict:
         table = {**tomllib.loads(path.read_text()).get("pid", {}), **{
             k: v for k, v in table.items() if k != "gains_file"}}
     gains = {}
-    for key in ("kp", "ki", "kd", "tau_f"):
-        value = table.get(key, 0.0 if key == "tau_f" else None)
+    for key in ("kp", "ki", "kd", "tau_f", "kb"):
+        value = table.get(key, 0.0 if key in ("tau_f", "kb") else None)
         if value is None:
             _fail(f"pid.{key}", "missing")
         arr = np.asarray(value, dtype=np.float64)
@@ -407,7 +409,8 @@ def base_scenario(spec: SweepSpec, cfg: ro.LoopConfig) -> ro.Scenario:
     if spec.pid_gains is not None:
         dtype = jnp.result_type(float)
         g = {k: jnp.asarray(v, dtype) for k, v in spec.pid_gains.items()}
-        gains = pid.PIDGains(g["kp"], g["ki"], g["kd"], g["tau_f"], jnp.zeros_like(g["kp"]))
+        gains = pid.PIDGains(g["kp"], g["ki"], g["kd"], g["tau_f"],
+                             g["kb"] if "kb" in g else jnp.zeros_like(g["kp"]))
     return ro.default_scenario(cfg, gains=gains, seed=spec.seed)
 
 
