@@ -1,4 +1,4 @@
-"""Command line: `jaxmpc sweep | report | reproduce | tune | stability | export-mjcf`."""
+"""Command line: `jaxmpc sweep | report | reproduce | tune | stability | compare | export-mjcf`."""
 
 from __future__ import annotations
 
@@ -81,6 +81,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("stability", help="spectral-radius map of the linearised closed loop")
     stability.add_stability_arguments(p)
     p.set_defaults(func=stability.main_stability)
+    from jaxmpc import compare
+
+    p = sub.add_parser("compare", help="Pareto fronts (tracking error vs RMS du), PID vs MPC")
+    compare.add_compare_arguments(p)
+    p.set_defaults(func=compare.main_compare)
     return parser
 
 

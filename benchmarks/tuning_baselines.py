@@ -1,0 +1,442 @@
+"""The project's tuner against standard baselines, at the same loss and the same
+number of closed-loop evaluations (issue 12, part A).
+
+For every tuning problem (pendulum velocity PID and MPC, robot position PID and
+MPC; built from the shipped search specs `sweeps/tune_*.toml`, so every method
+sees the spec's variants, criterion, ranges, static groups and constraints):
+
+  * tuner:   `jaxmpc.search.search` (Sobol screening of every static group,
+             constrained gradient refinement, local re-screening) at a Budget;
+  * grid:    a full factorial grid (cell centres, log scale; integer H_p
+             exhaustive where the grid is finer than the integers) per group;
+  * random:  i.i.d. log-uniform points, the same share per group;
+  * nelder-mead: scipy's Nelder-Mead, multi-start from random points, the same
+             initial step (a factor 3, ln 3) in every log-parameter, restarted
+             until the group's share is spent; one point per call;
+  * cma-es:  the `cmaes` package (bounded to the box, population B, restarted
+             from a random mean when it stops); each population one call;
+  * optuna:  TPE (multivariate), one study per group, B trials asked per batch
+             and evaluated in one call (ask/tell).
+
+The loss is the same for everyone: the spec's objective over its tuning variants
+(`tuning.variant_loss` + `tuning.aggregate`), and a point that violates a
+constraint (rho > 1 - margin at the operating point on any variant, min cable
+tension < floor, divergence) scores +inf. The budget is the tuner's: its
+candidate evaluations (screened + local-screened + checked points, each on all
+N variants) plus its gradient evaluations (one forward + backward closed loop
+per start and step, on all N variants), counted as evaluations. Every baseline
+gets that many evaluations, split equally over the static groups (the grid
+hands what an exhausted integer group cannot use to the other groups; CMA-ES
+may leave up to B - 1 unspent: it only evaluates whole populations). The best
+point of every method is re-checked with `jaxmpc.search.check` (the same
+re-evaluation the tuner's result gets): loss, feasibility, and whether the
+plant has settled when the loss window ends.
+
+Differences that remain, stated: the tuner's gradient refinement tunes the PID
+per joint (the baselines search the spec's shared gains, its declared space)
+and is not bounded by the ranges; a gradient evaluation costs about 2-4x a
+forward one in wall time (visible in the wall-time columns).
+
+Batching: grid, random, CMA-ES and Optuna evaluate B candidates (x N variants)
+per compiled call (jit of vmap over candidates of vmap over variants);
+Nelder-Mead one candidate per call. The rho of each candidate is one more call
+(compiled once per group, on the host CPU: eigvals is CPU-only in XLA; about a
+millisecond a candidate).
+Each (group, K) shape compiles once; "wall+compile" adds to a method's run time
+the compile time of every shape it uses (shared shapes are charged to everyone
+who uses them).
+
+CPU (default): reduced windows and budgets, stated in the output; --full: the
+specs' windows and Budgets (GPU-sized; the baselines' rho runs on the host CPU,
+the tuner's `screen_rho` wherever jaxmpc.search puts it).
+
+Run:  python benchmarks/tuning_baselines.py [--problems pendulum_pid,...] [--full]
+                                            [--json out.json] [--batch 16]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from jaxmpc import constraints as cons
+from jaxmpc import search as S
+from jaxmpc import search_run
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# problem -> (spec, CPU overrides). The CPU runs keep each spec's criterion,
+# variants, ranges, groups and constraints; they shorten the robot's window to a
+# 1.0 s move + 0.5 s settle and cut the tuner's Budget (so every method's).
+PROBLEMS = {
+    "pendulum_pid": ("sweeps/tune_pendulum_velocity.toml",
+                     dict(duration=None, budget=dict(n_screen=256, top_k=2, steps=10))),
+    "pendulum_mpc": ("sweeps/tune_pendulum_velocity_mpc.toml",
+                     dict(duration=None, budget=dict(n_screen=256, top_k=2, steps=10,
+                                                     local_screen=64))),
+    "robot_pid": ("sweeps/tune_robot_position.toml",
+                  dict(duration=1.5, budget=dict(n_screen=256, top_k=2, steps=5))),
+    "robot_mpc": ("sweeps/tune_robot_position_mpc.toml",
+                  dict(duration=1.5, budget=dict(n_screen=256, top_k=2, steps=5,
+                                                 local_screen=64))),
+}
+
+
+# ------------------------------------------------------------------ the shared loss
+
+
+class Evaluator:
+    """The same loss for every method: unit-cube points of one static group ->
+    objective (+inf where infeasible), counted and timed per method."""
+
+    def __init__(self, problem: S.Problem, batch: int):
+        self.problem = problem
+        self.B = batch
+        self.dtype = problem.batch.model.mass.dtype
+        self.compiled = {}  # (group name, K) -> (screen exe, rho exe)
+        self.compile_s = {}  # (group name, K) -> s
+        self.method = None
+        # rho needs jnp.linalg.eigvals, which XLA implements on the CPU only: its call
+        # runs on the host CPU whatever the rollouts run on.
+        self.cpu = jax.devices("cpu")[0]
+        self.cpu_batch = jax.device_put(problem.batch, self.cpu)
+        self.stats = {}
+
+    # -- parameter mapping
+    def names(self, group) -> tuple:
+        return S.active_params(self.problem, group)
+
+    def ranges(self, group) -> list[S.Range]:
+        cfg = self.problem.group_cfg(group)
+        out = []
+        for n in self.names(group):
+            r = self.problem.space[n]
+            if n == "hp" and S.hp_is_integer(cfg) and not r.integer:
+                r = S.Range(r.lo, r.hi, r.log, True)
+            out.append(r)
+        return out
+
+    def params(self, group, U: np.ndarray) -> dict:
+        U = np.clip(np.atleast_2d(np.asarray(U, np.float64)), 0.0, 1.0)
+        return {n: r.from_unit(U[:, i]) for i, (n, r) in enumerate(zip(self.names(group),
+                                                                       self.ranges(group)))}
+
+    # -- compiled calls
+    def _exe(self, group, K):
+        key = (S.group_name(group), K)
+        if key in self.compiled:
+            return self.compiled[key]
+        p = self.problem
+        names = tuple(sorted(self.names(group)))
+        fixed = tuple(sorted((k, float(v)) for k, v in p.fixed.items() if k not in names))
+        dummy = {n: jax.numpy.ones((K,), self.dtype) for n in names}
+        cfg = S.tuning.with_checkpoint(p.group_cfg(group), False)
+        t0 = time.perf_counter()
+        f = S._screen_fn(cfg, p.loss, p.objective, names, fixed).lower(dummy, p.batch).compile()
+        self.compile_s[key] = time.perf_counter() - t0
+        # rho: one compiled K = 1 call per group, looped over the candidates (its run
+        # costs about a millisecond; its compile, a minute on the robot, is paid once).
+        rkey = (S.group_name(group), "rho")
+        if rkey not in self.compiled:
+            rcfg = p.group_cfg(group).replace(quantize=False, checkpoint=False)
+            one = {n: jax.numpy.ones((1,), self.dtype) for n in names}
+            t0 = time.perf_counter()
+            self.compiled[rkey] = S._rho_fn(rcfg, names, fixed).lower(
+                jax.device_put(one, self.cpu), self.cpu_batch).compile()
+            self.compile_s[rkey] = time.perf_counter() - t0
+        self.compiled[key] = (f, self.compiled[rkey])
+        return self.compiled[key]
+
+    def __call__(self, group, U) -> np.ndarray:
+        """Objective of every row of U (K, d) (unit cube), +inf where infeasible.
+        Calls are padded to K = 1 (one row) or multiples of B (more rows)."""
+        U = np.atleast_2d(np.asarray(U, np.float64))
+        n = U.shape[0]
+        K = 1 if n == 1 else self.B
+        st = self.stats.setdefault(self.method, dict(evaluations=0, shapes=set(),
+                                                     compile_s=0.0, best=np.inf, where=None))
+        f, r = self._exe(group, K)
+        st["shapes"].update({(S.group_name(group), K), (S.group_name(group), "rho")})
+        out = np.empty(n)
+        pv = self.params(group, U)
+        for s in range(0, n, K):
+            idx = np.arange(s, s + K).clip(max=n - 1)
+            arr = {k: jax.numpy.asarray(v[idx], self.dtype) for k, v in sorted(pv.items())}
+            pv_cpu = jax.device_put(arr, self.cpu)
+            res = {k: np.asarray(v) for k, v in f(arr, self.problem.batch).items()}
+            rho = np.array([float(np.asarray(r({k: v[j:j + 1] for k, v in pv_cpu.items()},
+                                                 self.cpu_batch))[0])
+                            for j in range(min(K, n - s))] + [np.inf] * (K - min(K, n - s)))
+            feas = cons.feasible(self.problem.constraints, rho, np.min(res["min_tension"], 1),
+                                 np.any(res["diverged"], 1))
+            obj = np.where(feas, res["objective"].astype(np.float64), np.inf)
+            m = min(K, n - s)
+            out[s:s + m] = obj[:m]
+        st["evaluations"] += n
+        i = int(np.argmin(out))
+        if out[i] < st["best"]:
+            st["best"] = float(out[i])
+            st["where"] = (group, {k: float(v[i]) for k, v in pv.items()})
+        return out
+
+
+# ------------------------------------------------------------------ budgets
+
+
+def split(total: int, groups: list) -> list[int]:
+    G = len(groups)
+    return [total // G + (1 if g < total % G else 0) for g in range(G)]
+
+
+def grid_points(ev: Evaluator, group, n: int) -> np.ndarray:
+    """A full factorial grid of at most n points, as balanced as the dimensions
+    allow (integer dimensions capped at their number of integers)."""
+    rs = ev.ranges(group)
+    d = len(rs)
+    cap = [int(r.hi - r.lo + 1) if r.integer else 10**9 for r in rs]
+    m = [min(c, max(1, int(math.floor(n ** (1 / d) + 1e-9)))) for c in cap]
+    grew = True
+    while grew:  # add a level to the coarsest dimension while the product fits
+        grew = False
+        for i in sorted(range(d), key=lambda i: m[i]):
+            if m[i] < cap[i] and math.prod(m) // m[i] * (m[i] + 1) <= n:
+                m[i] += 1
+                grew = True
+                break
+    axes = []
+    for r, k in zip(rs, m):
+        if r.integer and k >= r.hi - r.lo + 1:
+            vals = np.arange(r.lo, r.hi + 1)  # exhaustive: unit coordinates of the integers
+            if r.log:
+                u = (np.log(vals) - math.log(r.lo)) / (math.log(r.hi) - math.log(r.lo))
+            else:
+                u = (vals - r.lo) / (r.hi - r.lo)
+        else:
+            u = (np.arange(k) + 0.5) / k
+            if r.integer:  # distinct integers only
+                u = u[np.unique(r.from_unit(u), return_index=True)[1]]
+        axes.append(np.asarray(u, np.float64))
+    mesh = np.meshgrid(*axes, indexing="ij")
+    return np.stack([x.ravel() for x in mesh], 1)
+
+
+# ------------------------------------------------------------------ methods
+
+
+def run_grid(ev, groups, total, seed):
+    shares = split(total, groups)
+    pts = []
+    left = 0
+    # Groups in increasing capacity: what an exhausted group cannot use goes on.
+    order = sorted(range(len(groups)), key=lambda g: len(grid_points(ev, groups[g], 10**7)))
+    for j, g in enumerate(order):
+        n = shares[g] + left
+        P = grid_points(ev, groups[g], n)
+        left = n - len(P)
+        pts.append((groups[g], P))
+    for g, P in pts:
+        ev(g, P)
+
+
+def run_random(ev, groups, total, seed):
+    rng = np.random.default_rng(seed)
+    for g, n in zip(groups, split(total, groups)):
+        ev(g, rng.random((n, len(ev.names(g)))))
+
+
+def run_nelder_mead(ev, groups, total, seed, step=math.log(3.0)):
+    import scipy.optimize
+
+    rng = np.random.default_rng(seed + 1)
+    for g, n in zip(groups, split(total, groups)):
+        rs = ev.ranges(g)
+        d = len(rs)
+        width = np.array([(math.log(r.hi) - math.log(r.lo)) if r.log else (r.hi - r.lo)
+                          for r in rs])
+        left = n
+        while left > 0:
+            x0 = rng.random(d)
+            sim = np.vstack([x0] + [x0 + np.eye(d)[i] * step / width[i] *
+                                    (1 if x0[i] < 0.5 else -1) for i in range(d)])
+            maxfev = min(left, 60 * (d + 1))
+            used = [0]
+
+            def f(u):
+                if used[0] >= maxfev:
+                    raise StopIteration
+                used[0] += 1
+                return float(ev(g, np.clip(u, 0, 1)[None])[0])
+
+            try:
+                scipy.optimize.minimize(f, x0, method="Nelder-Mead",
+                                        options=dict(maxfev=maxfev, initial_simplex=sim,
+                                                     xatol=1e-3, fatol=0.0))
+            except StopIteration:
+                pass
+            left -= used[0]
+
+
+def run_cma(ev, groups, total, seed):
+    import cmaes
+
+    rng = np.random.default_rng(seed + 2)
+    for g, n in zip(groups, split(total, groups)):
+        d = len(ev.names(g))
+        left = n
+        restart = 0
+        while left >= ev.B:
+            opt = cmaes.CMA(mean=rng.random(d), sigma=0.3, bounds=np.array([[0.0, 1.0]] * d),
+                            population_size=ev.B, seed=seed + 100 * restart)
+            restart += 1
+            while left >= ev.B and not opt.should_stop():
+                X = np.stack([opt.ask() for _ in range(ev.B)])
+                y = ev(g, X)
+                left -= ev.B
+                # cmaes needs finite values: infeasible points rank last.
+                y = np.where(np.isfinite(y), y, 1e30)
+                opt.tell(list(zip(X, y)))
+
+
+def run_optuna(ev, groups, total, seed):
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    for gi, (g, n) in enumerate(zip(groups, split(total, groups))):
+        names = ev.names(g)
+        sampler = optuna.samplers.TPESampler(seed=seed + gi, multivariate=True,
+                                             n_startup_trials=min(32, max(n // 8, 4)))
+        study = optuna.create_study(sampler=sampler)
+        left = n
+        while left > 0:
+            k = min(ev.B, left) if left >= ev.B else left
+            trials = [study.ask() for _ in range(k)]
+            U = np.array([[t.suggest_float(nm, 0.0, 1.0) for nm in names] for t in trials])
+            y = ev(g, U) if k > 1 else ev(g, U[:1])
+            for t, v in zip(trials, y):
+                study.tell(t, float(v) if np.isfinite(v) else 1e30)
+            left -= k
+
+
+METHODS = {"grid": run_grid, "random": run_random, "nelder-mead": run_nelder_mead,
+           "cma-es": run_cma, "optuna-tpe": run_optuna}
+
+
+# ------------------------------------------------------------------ driver
+
+
+def build(name: str, full: bool):
+    spec_path, cpu = PROBLEMS[name]
+    s = search_run.load_search_spec(ROOT / spec_path)
+    budget = s["budget"]
+    dur = None
+    if not full:
+        import dataclasses
+
+        budget = dataclasses.replace(budget, **cpu["budget"])
+        dur = cpu["duration"]
+    problem, _ = search_run.build_problem(s)
+    if dur is not None:
+        import dataclasses
+
+        problem = dataclasses.replace(problem, cfg=problem.cfg.replace(duration=dur))
+    return spec_path, s, problem, budget
+
+
+def run_problem(name, full, batch, seed, methods):
+    spec_path, s, problem, budget = build(name, full)
+    N = problem.n_variants
+    groups = list(problem.all_groups())
+    print(f"\n== {name}: {spec_path}, window {problem.cfg.duration} s, {N} variants, "
+          f"{len(groups)} static groups; tuner Budget {budget}", flush=True)
+    t0 = time.perf_counter()
+    res = S.search(problem, budget, seed=s["seed"], verbose=False)
+    t_tuner = time.perf_counter() - t0
+    b = res.budget
+    evals = (b["rollouts"] + b["gradient_evaluations"]) // N
+    rows = [dict(method="tuner (jaxmpc.search)", loss=res.check.objective,
+                 feasible=res.check.feasible, settled=res.check.settled,
+                 group=S.group_name(res.best.group), evaluations=evals,
+                 eval_detail=f"{b['rollouts'] // N} forward + {b['gradient_evaluations'] // N} "
+                             f"gradient", wall_s=b["wall_s_without_compile"],
+                 wall_compile_s=t_tuner, params=res.best.params, edges=res.edges)]
+    print(f"  tuner: {res.check.objective:.6g} ({rows[0]['eval_detail']} evaluations, "
+          f"{t_tuner:.0f} s with compile)", flush=True)
+    ev = Evaluator(problem, batch)
+    for m in methods:
+        ev.method = m
+        t0 = time.perf_counter()
+        c0 = sum(ev.compile_s.values())
+        METHODS[m](ev, groups, evals, seed)
+        st = ev.stats[m]
+        wall = time.perf_counter() - t0 - (sum(ev.compile_s.values()) - c0)
+        comp = sum(ev.compile_s[k] for k in st["shapes"])
+        row = dict(method=m, evaluations=st["evaluations"], wall_s=wall,
+                   wall_compile_s=wall + comp, loss=float("inf"), feasible=False,
+                   settled=False, group="-", params=None, edges={})
+        if st["where"] is not None:
+            g, p = st["where"]
+            ch = S.check(problem, g, p)
+            edges = {k: e for k, v in p.items() if k in problem.space
+                     and (e := problem.space[k].at_edge(v))}
+            row.update(loss=ch.objective, feasible=ch.feasible, settled=ch.settled,
+                       group=S.group_name(g), params=p, edges=edges, search_loss=st["best"])
+        rows.append(row)
+        print(f"  {m}: {row['loss']:.6g} ({row['evaluations']} evaluations, {wall:.1f} s + "
+              f"{comp:.1f} s compile)", flush=True)
+    return dict(problem=name, spec=spec_path, duration=problem.cfg.duration, variants=N,
+                groups=len(groups), budget=budget.describe(), rows=rows)
+
+
+def format_table(out: dict) -> str:
+    lines = [f"{out['problem']} ({out['spec']}, window {out['duration']} s, {out['variants']} "
+             f"variants, {out['groups']} groups)",
+             f"| method | best loss | feasible | settled | evaluations | wall [s] | "
+             f"wall+compile [s] | group | at range edge |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    best = min(r["loss"] for r in out["rows"])
+    for r in out["rows"]:
+        mark = " **(best)**" if r["loss"] == best else ""
+        lines.append(f"| {r['method']} | {r['loss']:.5g}{mark} | {r['feasible']} | "
+                     f"{r['settled']} | {r['evaluations']} | {r['wall_s']:.1f} | "
+                     f"{r['wall_compile_s']:.1f} | {r['group']} | "
+                     f"{', '.join(f'{k}:{v}' for k, v in r['edges'].items()) or '-'} |")
+    tuner = out["rows"][0]["loss"]
+    beaten = [r["method"] for r in out["rows"][1:] if r["loss"] < tuner]
+    lines.append("verdict: " + ("the tuner is at least as good as every baseline" if not beaten
+                                else f"BEATEN by {', '.join(beaten)}"))
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--problems", default=",".join(PROBLEMS),
+                    help=f"comma-separated, from {list(PROBLEMS)}")
+    ap.add_argument("--methods", default=",".join(METHODS))
+    ap.add_argument("--full", action="store_true",
+                    help="the specs' windows and Budgets (GPU-sized)")
+    ap.add_argument("--batch", type=int, default=16,
+                    help="candidates per compiled call (CMA-ES population, TPE batch)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+    print(f"jax {jax.__version__} on {jax.default_backend()} ({platform.machine()}, "
+          f"{jax.device_count()} device(s)); {'full' if args.full else 'CPU-reduced'} budgets")
+    outs = []
+    for name in args.problems.split(","):
+        out = run_problem(name, args.full, args.batch, args.seed, args.methods.split(","))
+        outs.append(out)
+        print("\n" + format_table(out), flush=True)
+        if args.json:
+            Path(args.json).write_text(json.dumps(outs, indent=1, default=str))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,639 @@
+"""Pareto fronts of tracking error against smoothness, PID against MPC (issue 12, part B).
+
+A single loss number hides the trade-off a controller makes: a loop can track
+better by working its actuator harder. `jaxmpc compare SPEC` traces, for each
+controller family (PID, MPC), the front of tracking error (RMS error over
+joints and steps) against smoothness (RMS du: the RMS over joints of each
+joint's RMS current increment), and states which family dominates where.
+
+Method (equal effort for both families: the same static-group count and
+Sobol candidates per group, criterion, constraints, variants, window, start
+state and instant of comparison):
+
+  1. Screening. Per family and static group, `n_screen` scrambled Sobol points
+     (`jaxmpc.search.sobol`, the ranges of the spec, gains shared by the joints)
+     run on every variant (the nominal ones and the distribution's, in one
+     batch) in ONE compiled call: jit(vmap over candidates of vmap over variants
+     of rollout), giving each candidate's per-variant sse, sum_j rms_du_j^2,
+     min tension, divergence and settling. The spectral radius of every
+     candidate on every variant is one more vmapped call (`constraints.rho_of`).
+  2. Feasibility: the constraints of `jaxmpc.constraints` (rho <= 1 - margin,
+     min tension >= floor, no divergence) on every variant of the front in
+     question, and the window ending with the error settled in the band.
+  3. Weighted fronts, vmapped over weights. For every weight w on du the loss
+     of a candidate on a variant is sse + w * sum_j rms_du_j^2 (the paper's
+     criterion plus `tuning.LossWeights.du`), aggregated over the variants
+     (mean on the nominal set; CVaR_alpha over the distribution); one vmapped
+     call gives the (W, K) objective matrix, and the feasible argmin of each
+     row is what a tuner at that weight would pick from this screening. The
+     chosen points trace the (convex part of the) front.
+  4. The empirical front: the non-dominated feasible candidates in
+     (RMS du, RMS error), which also shows the non-convex parts.
+  5. Verdict: along RMS du, which family reaches the lower error with at most
+     that much du (`dominance`), as intervals.
+
+Coordinates under CVaR: each axis is the CVaR_alpha over the distribution's
+variants of that metric (the mean of its worst alpha fraction); each axis is a
+tail statistic of its own, so a point need not be one variant's.
+
+Spec (TOML; validated completely before anything compiles):
+
+    [compare]
+    plant = "cable_robot"           # or "pendulum"
+    task = "position"               # or "velocity"
+    duration = 3.0                  # s, the loss window (from the common start state)
+    quantize = true
+    dtype = "float32"
+    du_weights = [0.0, 0.01, 0.1]   # weights on sum_j rms_du_j^2 [1/A^2], >= 0
+    alpha = 0.25                    # CVaR level of the distribution front
+    [reference]                     # pendulum only (omit: the paper's Fig. 2 steps)
+    velocity_steps = [0.5, 1.0]     # rad/s
+    step_duration = 0.25            # s
+    [nominal]                       # variants vocabulary of the tuning specs
+    payload = [0.0]
+    [distribution]                  # the CVaR front (omit: nominal only)
+    payload = {uniform = [0.0, 0.3], count = 6}
+    mismatch = 0.1
+    seed = 0
+    [pid]                           # ranges as in a search spec's [search]
+    kp = [1.0, 3000.0]
+    fixed = {kb = 0.0}
+    [pid.static]
+    derivative = ["error", "measurement"]
+    [mpc]
+    hp = [1.0, 64.0]
+    [mpc.static]
+    reference = ["linear", "preview"]
+    [budget]
+    n_screen = 256                  # Sobol candidates per static group (both families)
+    seed = 0
+    [constraints]
+    rho_margin = 0.005
+    tension_floor = 0.1
+
+Output (folder, default runs/compare/<spec name>): fronts.png, fronts.csv (the
+non-dominated points of each family and front), weighted.csv (the point each
+weight picks), candidates.csv (every screened candidate), summary.json and the
+verdict, printed.
+"""
+
+from __future__ import annotations
+
+import csv
+import functools
+import hashlib
+import json
+import math
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxmpc import constraints as cons
+from jaxmpc import rollout as ro
+from jaxmpc import search as S
+from jaxmpc import tuning
+
+FAMILIES = ("pid", "mpc")
+FRONTS = ("nominal", "cvar")
+SECTIONS = ("compare", "reference", "nominal", "distribution", "pid", "mpc", "budget",
+            "constraints")
+SETTLE_TAIL = 0.2  # s: the error must stay in the band over the window's last SETTLE_TAIL
+
+_F = tuning._F
+_COMPARE = {
+    "plant": _F("str", choices=ro.PLANTS, required=True),
+    "task": _F("str", choices=("position", "velocity"), required=True),
+    "duration": _F("number", lo=0.0, hi=600.0, lo_open=True, required=True),
+    "quantize": _F("bool", True),
+    "dtype": _F("str", "float32", choices=tuning.DTYPES),
+    "alpha": _F("number", 0.25, lo=0.0, hi=1.0, lo_open=True),
+    "families": _F("list_str", list(FAMILIES), choices=FAMILIES),
+}
+_REFERENCE = {
+    "velocity_steps": _F("list_num", required=True),  # checked in load_spec
+    "step_duration": _F("number", lo=0.0, hi=600.0, lo_open=True, required=True),
+}
+_BUDGET = {
+    "n_screen": _F("int", 256, lo=2, hi=1 << 20),
+    "seed": _F("int", 0, lo=0, hi=2**31 - 1),
+}
+
+
+@dataclass(frozen=True)
+class CompareSpec:
+    """A validated compare spec (`load_spec`)."""
+
+    path: Path
+    compare: dict
+    du_weights: tuple
+    nominal: dict
+    distribution: dict | None
+    reference: dict  # pendulum only: velocity_steps, step_duration (empty: the default)
+    families: dict  # family -> dict(space, static, groups, fixed)
+    n_screen: int
+    seed: int
+    constraints: cons.Constraints
+    digest: str
+
+    @property
+    def name(self) -> str:
+        return self.path.stem
+
+
+def _fail(source, where, got, expected):
+    raise ValueError(f"{source}: {where}: got {got!r}; expected {expected}")
+
+
+def _fields(source, section, given, schema):
+    if not isinstance(given, dict):
+        _fail(source, section, given, f"a table [{section}]")
+    for k in given:
+        if k not in schema:
+            from jaxmpc.search_run import _did_you_mean
+
+            _fail(source, f"{section}.{k}", k, f"one of {sorted(schema)}"
+                  + _did_you_mean(k, schema))
+    out = {}
+    for k, f in schema.items():
+        if k in given:
+            out[k] = tuning._check_field(f"{source}: {section}.{k}", f, given[k])
+        elif f.required:
+            raise ValueError(f"{source}: {section}.{k}: missing; expected a value")
+        else:
+            out[k] = f.default
+    return out
+
+
+def _family(source, name, table, controller) -> dict:
+    from jaxmpc.search_run import _did_you_mean, _parse_range
+
+    allowed = S.PID_PARAMS if controller == "pid" else S.MPC_PARAMS
+    static_allowed = S.PID_STATIC if controller == "pid" else S.MPC_STATIC
+    space, fixed, static = {}, {}, {}
+    if not isinstance(table, dict):
+        _fail(source, name, table, f"a table [{name}]")
+    for k, v in table.items():
+        if k == "static":
+            if not isinstance(v, dict):
+                _fail(source, f"{name}.static", v, "a table of choices")
+            for sk, sv in v.items():
+                if sk not in static_allowed:
+                    _fail(source, f"{name}.static.{sk}", sk, f"one of {static_allowed}"
+                          + _did_you_mean(sk, static_allowed))
+                if not isinstance(sv, list) or not sv:
+                    _fail(source, f"{name}.static.{sk}", sv, "a non-empty list of choices")
+                static[sk] = sv
+        elif k == "fixed":
+            if not isinstance(v, dict):
+                _fail(source, f"{name}.fixed", v, "a table {name = value}")
+            for fk, fv in v.items():
+                if fk not in allowed:
+                    _fail(source, f"{name}.fixed.{fk}", fk, f"one of {allowed}"
+                          + _did_you_mean(fk, allowed))
+                if not tuning._is_number(fv) or not math.isfinite(fv):
+                    _fail(source, f"{name}.fixed.{fk}", fv, "a finite number")
+                fixed[fk] = float(fv)
+        else:
+            if k not in allowed:
+                _fail(source, f"{name}.{k}", k, f"a parameter from {allowed}, 'static' or "
+                      f"'fixed'" + _did_you_mean(k, set(allowed) | {"static", "fixed"}))
+            space[k] = _parse_range(source, f"{name}.{k}".split(".", 1)[1], v)
+    if not space:
+        raise ValueError(f"{source}: {name}: got no ranges; expected at least one of {allowed}")
+    groups = S.expand_groups(static) if static else ()
+    return dict(space=space, static=static, groups=groups, fixed=fixed)
+
+
+def load_spec(path) -> CompareSpec:
+    """Parses and validates a compare spec completely (raises ValueError naming
+    `file: section.key`)."""
+    path = Path(path)
+    source = path.name
+    text = path.read_text()
+    try:
+        tree = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"{source}: not valid TOML: {e}") from None
+    for k in tree:
+        if k not in SECTIONS:
+            raise ValueError(f"{source}: unknown section [{k}]; allowed sections: "
+                             f"{', '.join(SECTIONS)}")
+    if "compare" not in tree:
+        raise ValueError(f"{source}: compare: missing table [compare]")
+    c = dict(tree["compare"])
+    if not isinstance(c, dict):
+        _fail(source, "compare", c, "a table [compare]")
+    w = c.pop("du_weights", None)
+    if (not isinstance(w, list) or not w
+            or not all(tuning._is_number(x) and math.isfinite(x) and x >= 0 for x in w)):
+        _fail(source, "compare.du_weights", w, "a non-empty list of weights >= 0 [1/A^2]")
+    comp = _fields(source, "compare", c, _COMPARE)
+    variants = tuning._SPEC["variants"]
+    nominal = _fields(source, "nominal", tree.get("nominal", {}), variants)
+    dist = (_fields(source, "distribution", tree["distribution"], variants)
+            if "distribution" in tree else None)
+    fams = {}
+    for fam in comp["families"]:
+        if fam not in tree:
+            raise ValueError(f"{source}: {fam}: missing table [{fam}] (its search ranges)")
+        fams[fam] = _family(source, fam, tree[fam], fam)
+    ref = tree.get("reference", {})
+    if ref:
+        if comp["plant"] != "pendulum":
+            _fail(source, "reference", ref, "no [reference] for the robot (its move is the "
+                  "paper's)")
+        ref = _fields(source, "reference", ref, _REFERENCE)
+        vs = ref["velocity_steps"]
+        if (not isinstance(vs, list) or len(vs) < 2
+                or not all(tuning._is_number(x) and math.isfinite(x) for x in vs)):
+            _fail(source, "reference.velocity_steps", vs, "a list of >= 2 speeds [rad/s]")
+    b = _fields(source, "budget", tree.get("budget", {}), _BUDGET)
+    cc = tree.get("constraints", {})
+    allowed_c = set(cons.Constraints.__dataclass_fields__)
+    for k in cc:
+        if k not in allowed_c:
+            _fail(source, f"constraints.{k}", k, f"one of {sorted(allowed_c)}")
+    constraints = cons.Constraints(**cc)
+    spec = CompareSpec(path, comp, tuple(float(x) for x in sorted(w)), nominal, dist, ref, fams,
+                       int(b["n_screen"]), int(b["seed"]), constraints,
+                       hashlib.sha256(text.encode()).hexdigest()[:16])
+    for fam in spec.families:  # every static group must make a valid LoopConfig
+        for g in spec.families[fam]["groups"]:
+            try:
+                base_cfg(spec, fam).replace(**g)
+            except ValueError as e:
+                raise ValueError(f"{source}: {fam}.static: {e}") from None
+    return spec
+
+
+def base_cfg(spec: CompareSpec, family: str) -> ro.LoopConfig:
+    c = spec.compare
+    return ro.LoopConfig(plant=c["plant"], task=c["task"], controller=family,
+                         duration=float(c["duration"]), quantize=c["quantize"])
+
+
+# ------------------------------------------------------------------ screening
+
+
+def variants(spec: CompareSpec, family: str):
+    """(batch, n_nominal, rows): the nominal variants then the distribution's, one batch
+    (the same for both families: same payloads, mismatch factors and noise keys)."""
+    if spec.compare["dtype"] == "float64" and not jax.config.jax_enable_x64:
+        jax.config.update("jax_enable_x64", True)
+    dtype = jnp.dtype(spec.compare["dtype"])
+    cfg = base_cfg(spec, family)
+    base = ro.default_scenario(cfg)
+    if spec.reference:
+        e = base.reference
+        base = base._replace(reference=e.__class__(
+            horizon_velocity=e.horizon_velocity,
+            velocity_steps=jnp.asarray(spec.reference["velocity_steps"], e.velocity_steps.dtype),
+            step_duration=jnp.asarray(spec.reference["step_duration"], e.step_duration.dtype)))
+    base = tuning.cast(base, dtype)
+    nb, nrows = tuning._variants_of(cfg, spec.nominal, base)
+    if spec.distribution is None:
+        return nb, len(nrows), nrows
+    db, drows = tuning._variants_of(cfg, spec.distribution, base)
+    return tuning.concat_batches(nb, db), len(nrows), nrows + drows
+
+
+@functools.lru_cache(maxsize=32)
+def _front_screen_fn(cfg: ro.LoopConfig, names: tuple, fixed_items: tuple):
+    fixed = dict(fixed_items)
+    tail = SETTLE_TAIL
+
+    def one(params, sc):
+        m = ro.rollout(cfg, S._apply(cfg, sc, params, fixed))
+        t_end = ro.move_end_time(cfg, sc.reference)
+        # Settled: the error last left the band before the window's final `tail` s.
+        settled = (~m.diverged) & (t_end + m.settling_time <= cfg.duration - tail)
+        return dict(sse=m.sse, du2=jnp.sum(m.rms_du**2), min_tension=m.min_tension,
+                    diverged=m.diverged, settled=settled)
+
+    return jax.jit(jax.vmap(lambda p, b: jax.vmap(lambda sc: one(p, sc))(b), in_axes=(0, None)))
+
+
+@functools.lru_cache(maxsize=32)
+def _front_rho_fn(cfg: ro.LoopConfig, names: tuple, fixed_items: tuple):
+    fixed = dict(fixed_items)
+    return jax.jit(jax.vmap(lambda p, b: jax.vmap(
+        lambda sc: cons.rho_of(cfg, S._apply(cfg, sc, p, fixed)))(b), in_axes=(0, None)))
+
+
+@dataclass
+class Screen:
+    """One family's screened candidates (K over all its groups) on V variants."""
+
+    family: str
+    group: list  # (K,) group names
+    params: list  # (K,) dicts
+    sse: np.ndarray  # (K, V)
+    du2: np.ndarray
+    min_tension: np.ndarray
+    diverged: np.ndarray
+    settled: np.ndarray
+    rho: np.ndarray
+    edges: list  # (K,) "kp:hi, ..." or ""
+    wall_s: float = 0.0
+    compile_s: float = 0.0
+    groups: list = field(default_factory=list)
+
+
+def screen_family(spec: CompareSpec, family: str, batch, verbose=True) -> Screen:
+    fam = spec.families[family]
+    cfg0 = base_cfg(spec, family)
+    prob = S.Problem(cfg0, batch, fam["space"], fam["groups"], constraints=spec.constraints,
+                     fixed=fam["fixed"])
+    dtype = batch.model.mass.dtype
+    cpu = jax.devices("cpu")[0]
+    cpu_batch = jax.device_put(batch, cpu)
+    parts = []
+    wall = comp = 0.0
+    for gi, group in enumerate(prob.all_groups()):
+        cfg = prob.group_cfg(group)
+        names = S.active_params(prob, group)
+        cands = S.sobol(prob.space, names, spec.n_screen, spec.seed + gi, S.hp_is_integer(cfg))
+        if S.hp_is_integer(cfg):
+            cands = S._dedupe(cands)
+        params = S._as_arrays(cands, dtype)
+        keys = tuple(params)
+        fixed = tuple(sorted((k, float(v)) for k, v in prob.fixed.items() if k not in params))
+        t0 = time.perf_counter()
+        f = _front_screen_fn(tuning.with_checkpoint(cfg, False), keys, fixed).lower(
+            params, batch).compile()
+        pc = jax.device_put(params, cpu)
+        r = _front_rho_fn(cfg.replace(quantize=False, checkpoint=False), keys, fixed).lower(
+            pc, cpu_batch).compile()
+        t1 = time.perf_counter()
+        out = {k: np.asarray(v) for k, v in jax.block_until_ready(f(params, batch)).items()}
+        rho = np.asarray(r(pc, cpu_batch), np.float64)
+        t2 = time.perf_counter()
+        wall += t2 - t1
+        comp += t1 - t0
+        K = rho.shape[0]
+        plist = [{k: float(v[i]) for k, v in cands.items()} for i in range(K)]
+        edges = [", ".join(f"{k}:{e}" for k, v in p.items() if (e := prob.space[k].at_edge(v)))
+                 for p in plist]
+        parts.append((S.group_name(group), plist, out, rho, edges))
+        if verbose:
+            print(f"  {family} {S.group_name(group)}: {K} candidates x {rho.shape[1]} variants, "
+                  f"{t2 - t1:.1f} s + {t1 - t0:.1f} s compile", flush=True)
+    cat = lambda k: np.concatenate([p[2][k] for p in parts])  # noqa: E731
+    return Screen(family, sum([[p[0]] * len(p[1]) for p in parts], []),
+                  sum([p[1] for p in parts], []), cat("sse").astype(np.float64),
+                  cat("du2").astype(np.float64), cat("min_tension").astype(np.float64),
+                  cat("diverged"), cat("settled"), np.concatenate([p[3] for p in parts]),
+                  sum([p[4] for p in parts], []), wall, comp, [p[0] for p in parts])
+
+
+# ------------------------------------------------------------------ fronts
+
+
+def cvar(x: np.ndarray, alpha: float, axis=-1) -> np.ndarray:
+    """CVaR_alpha along `axis` (tuning.aggregate's definition, numpy)."""
+    x = np.moveaxis(np.asarray(x, np.float64), axis, -1)
+    N = x.shape[-1]
+    k = alpha * N
+    worst = -np.sort(-x, axis=-1)
+    w = np.clip(k - np.arange(N), 0.0, 1.0)
+    return np.sum(worst * w, -1) / k
+
+
+def _agg(x, kind, alpha):
+    return np.mean(x, -1) if kind == "nominal" else cvar(x, alpha)
+
+
+@functools.partial(jax.jit, static_argnames=("kind", "alpha"))
+def weighted_objectives(sse, du2, weights, kind: str, alpha: float):
+    """(W, K) objective of every candidate at every weight: aggregate over the
+    variants of sse + w * du2, vmapped over weights and candidates."""
+    obj = tuning.Objective("mean" if kind == "nominal" else "cvar", alpha)
+
+    def at(w):
+        return jax.vmap(lambda s, d: tuning.aggregate(s + w * d, obj))(sse, du2)
+
+    return jax.vmap(at)(weights)
+
+
+def nondominated(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Indices of the points not dominated in (x, y) (both minimised), by x."""
+    order = np.lexsort((y, x))
+    keep, best = [], np.inf
+    for i in order:
+        if y[i] < best:
+            keep.append(i)
+            best = y[i]
+    return np.asarray(keep, int)
+
+
+def front_data(spec: CompareSpec, sc: Screen, n_nominal: int, kind: str, cfg: ro.LoopConfig):
+    """Coordinates, feasibility, weighted picks and the non-dominated set of one
+    family on one front kind."""
+    V = sc.sse.shape[1]
+    sl = slice(0, n_nominal) if kind == "nominal" else slice(n_nominal, V)
+    alpha = float(spec.compare["alpha"])
+    T, n = cfg.n_steps, cfg.n_joints
+    sse, du2 = sc.sse[:, sl], sc.du2[:, sl]
+    err = _agg(np.sqrt(sse / (T * n)), kind, alpha)  # RMS error [rad or rad/s]
+    du = _agg(np.sqrt(du2 / n), kind, alpha)  # RMS du [A]
+    rho = np.max(sc.rho[:, sl], 1)
+    feas = cons.feasible(spec.constraints, rho, np.min(sc.min_tension[:, sl], 1),
+                         np.any(sc.diverged[:, sl], 1)) & np.all(sc.settled[:, sl], 1)
+    W = np.asarray(spec.du_weights, np.float64)
+    obj = np.asarray(weighted_objectives(jnp.asarray(sse), jnp.asarray(du2), jnp.asarray(W),
+                                         kind, alpha), np.float64)
+    obj = np.where(feas[None], obj, np.inf)
+    picks = [int(np.argmin(o)) if np.isfinite(np.min(o)) else -1 for o in obj]
+    fi = np.nonzero(feas)[0]
+    nd = fi[nondominated(du[fi], err[fi])] if fi.size else np.zeros(0, int)
+    return dict(err=err, du=du, rho=rho, feasible=feas, picks=picks,
+                pick_objective=[float(obj[i, p]) if p >= 0 else math.inf
+                                for i, p in enumerate(picks)], nondominated=nd)
+
+
+def dominance(fronts: dict) -> list[dict]:
+    """Intervals of RMS du over which one family reaches the lower error with at
+    most that du: fronts {family: (du (M,), err (M,)) of its non-dominated points}.
+    Returns [{lo, hi, winner, ...}] with hi = inf for the last."""
+    xs = sorted({float(x) for d, _ in fronts.values() for x in d})
+    if not xs:
+        return []
+
+    def best(fam, x):
+        d, e = fronts[fam]
+        m = d <= x
+        return float(np.min(e[m])) if np.any(m) else math.inf
+
+    out = []
+    for i, x in enumerate(xs):
+        vals = {f: best(f, x) for f in fronts}
+        w = min(vals, key=vals.get)
+        if not np.isfinite(vals[w]):
+            continue
+        others = [v for f, v in vals.items() if f != w]
+        alone = not (others and np.isfinite(min(others)))
+        row = dict(lo=x, winner=w, error=vals[w], alone=alone,
+                   other_error=min(others) if others else math.inf)
+        if out and out[-1]["winner"] == w and out[-1]["alone"] == alone:
+            continue
+        if out:
+            out[-1]["hi"] = x
+        out.append(row)
+    if out:
+        out[-1]["hi"] = math.inf
+    return out
+
+
+def statement(intervals: list[dict], kind: str, unit_err: str) -> str:
+    if not intervals:
+        return f"{kind}: no feasible candidate on either side"
+    parts = []
+    for i, iv in enumerate(intervals):
+        w = iv["winner"].upper()
+        alone = iv["alone"]
+        if iv["hi"] == math.inf:
+            rng = f"RMS du >= {iv['lo']:.3g} A"
+        else:
+            rng = f"{iv['lo']:.3g} A <= RMS du < {iv['hi']:.3g} A"
+        tail = (" (the other family has no feasible point this smooth)" if alone else "")
+        parts.append(f"{rng}: the {w} dominates{tail}")
+    return f"{kind}: " + "; ".join(parts)
+
+
+# ------------------------------------------------------------------ driver
+
+
+def run(spec_path, out_dir=None, *, force: bool = False, verbose: bool = True) -> dict:
+    spec = load_spec(spec_path)  # validated before anything compiles
+    out = Path(out_dir) if out_dir else Path("runs/compare") / spec.name
+    summary_path = out / "summary.json"
+    if summary_path.exists() and not force:
+        old = json.loads(summary_path.read_text())
+        if old.get("spec_digest") != spec.digest:
+            raise FileExistsError(f"{out}: holds the results of another spec "
+                                  f"({old.get('spec')}); use --force to overwrite")
+        if verbose:
+            print(f"{out}: cached result of this spec (use --force to rerun)")
+            print("\n".join(old["verdict"]))
+        return old
+    t0 = time.perf_counter()
+    screens, n_nom, cfgs, rows_v = {}, None, {}, None
+    for fam in spec.families:
+        batch, n_nom, rows_v = variants(spec, fam)
+        cfgs[fam] = base_cfg(spec, fam)
+        if verbose:
+            print(f"compare {fam}: {len(spec.families[fam]['groups']) or 1} groups x "
+                  f"{spec.n_screen} candidates on {len(rows_v)} variants "
+                  f"({n_nom} nominal)", flush=True)
+        screens[fam] = screen_family(spec, fam, batch, verbose)
+    kinds = ["nominal"] + (["cvar"] if spec.distribution is not None else [])
+    fronts = {k: {f: front_data(spec, screens[f], n_nom, k, cfgs[f]) for f in spec.families}
+              for k in kinds}
+    unit = "rad/s" if spec.compare["task"] == "velocity" else "rad"
+    verdict, intervals = [], {}
+    for k in kinds:
+        fr = {f: (fronts[k][f]["du"][fronts[k][f]["nondominated"]],
+                  fronts[k][f]["err"][fronts[k][f]["nondominated"]]) for f in spec.families}
+        intervals[k] = dominance(fr)
+        verdict.append(statement(intervals[k], "nominal" if k == "nominal" else
+                                 f"CVaR_{spec.compare['alpha']:g}", unit))
+    out.mkdir(parents=True, exist_ok=True)
+    table = _write_tables(out, spec, screens, fronts, kinds)
+    from jaxmpc.plots import compare as plot
+
+    png = plot.fronts_figure(out / "fronts.png", spec, screens, fronts, kinds, unit)
+    summary = dict(spec=str(spec.path), spec_digest=spec.digest, variants=rows_v,
+                   n_nominal=n_nom, du_weights=list(spec.du_weights),
+                   constraints=spec.constraints.describe(), n_screen=spec.n_screen,
+                   duration=spec.compare["duration"], intervals=intervals, verdict=verdict,
+                   feasible={k: {f: int(np.sum(fronts[k][f]["feasible"])) for f in spec.families}
+                             for k in kinds},
+                   candidates={f: len(screens[f].params) for f in spec.families},
+                   wall_s={f: screens[f].wall_s for f in spec.families},
+                   compile_s={f: screens[f].compile_s for f in spec.families},
+                   total_s=time.perf_counter() - t0, png=str(png), table=str(out / "fronts.csv"),
+                   jax_version=jax.__version__)
+    summary_path.write_text(json.dumps(summary, indent=1, default=float))
+    if verbose:
+        print(table)
+        print("\n".join(verdict))
+        print(f"wrote {png}, {out / 'fronts.csv'}, {out / 'weighted.csv'}; "
+              f"{summary['total_s']:.0f} s")
+    return summary
+
+
+def _params_str(p: dict) -> str:
+    return " ".join(f"{k}={v:.4g}" for k, v in sorted(p.items()))
+
+
+def _write_tables(out: Path, spec, screens, fronts, kinds) -> str:
+    cols = ["front", "family", "group", "params", "rms_du_A", "rms_error", "rho",
+            "on_combined_front", "weights", "at_edge"]
+    rows, wrows = [], []
+    for k in kinds:
+        all_pts = [(f, i) for f in spec.families for i in fronts[k][f]["nondominated"]]
+        xs = np.array([fronts[k][f]["du"][i] for f, i in all_pts])
+        ys = np.array([fronts[k][f]["err"][i] for f, i in all_pts])
+        comb = set(nondominated(xs, ys).tolist()) if all_pts else set()
+        for j, (f, i) in enumerate(all_pts):
+            fd, sc = fronts[k][f], screens[f]
+            ws = [w for w, p in zip(spec.du_weights, fd["picks"]) if p == i]
+            rows.append(dict(front=k, family=f, group=sc.group[i], params=_params_str(sc.params[i]),
+                             rms_du_A=fd["du"][i], rms_error=fd["err"][i], rho=fd["rho"][i],
+                             on_combined_front=j in comb,
+                             weights=" ".join(f"{w:g}" for w in ws), at_edge=sc.edges[i]))
+        for f in spec.families:
+            fd, sc = fronts[k][f], screens[f]
+            for w, p, o in zip(spec.du_weights, fd["picks"], fd["pick_objective"]):
+                wrows.append(dict(front=k, family=f, weight=w, objective=o,
+                                  group=sc.group[p] if p >= 0 else "",
+                                  params=_params_str(sc.params[p]) if p >= 0 else "",
+                                  rms_du_A=fd["du"][p] if p >= 0 else math.nan,
+                                  rms_error=fd["err"][p] if p >= 0 else math.nan,
+                                  at_edge=sc.edges[p] if p >= 0 else ""))
+    for name, rr, cc in (("fronts.csv", rows, cols),
+                         ("weighted.csv", wrows, ["front", "family", "weight", "objective",
+                                                  "group", "params", "rms_du_A", "rms_error",
+                                                  "at_edge"])):
+        with open(out / name, "w", newline="") as fh:
+            w = csv.DictWriter(fh, cc)
+            w.writeheader()
+            w.writerows(rr)
+    with open(out / "candidates.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["family", "group", "params"] + [f"{k}_{m}" for k in kinds
+                                                    for m in ("rms_du_A", "rms_error", "feasible")])
+        for f in spec.families:
+            sc = screens[f]
+            for i in range(len(sc.params)):
+                w.writerow([f, sc.group[i], _params_str(sc.params[i])] + sum(
+                    [[fronts[k][f]["du"][i], fronts[k][f]["err"][i], bool(fronts[k][f]["feasible"][i])]
+                     for k in kinds], []))
+    lines = [f"| front | family | group | params | RMS du [A] | RMS error | combined front | "
+             f"weights | edge |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['front']} | {r['family']} | {r['group']} | {r['params']} | "
+                     f"{r['rms_du_A']:.4g} | {r['rms_error']:.4g} | "
+                     f"{'yes' if r['on_combined_front'] else ''} | {r['weights']} | "
+                     f"{r['at_edge']} |")
+    return "\n".join(lines)
+
+
+def add_compare_arguments(p) -> None:
+    p.add_argument("spec", help="compare spec, e.g. sweeps/compare_robot_position.toml")
+    p.add_argument("--out", help="output folder (default: runs/compare/<spec name>)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing output")
+
+
+def main_compare(args) -> int:
+    run(args.spec, args.out, force=args.force)
+    return 0
+
+
+__all__ = ["CompareSpec", "dominance", "front_data", "load_spec", "nondominated", "run",
+           "screen_family", "statement", "weighted_objectives"]
