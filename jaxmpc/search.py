@@ -590,6 +590,10 @@ def _refine_gradient(problem: Problem, group: dict, starts: list[dict], budget: 
     return out, info
 
 
+CHECK_STOP = 1.2
+MAX_CHECKS = 4
+
+
 def search(problem: Problem, budget: Budget = Budget(), *, seed: int = 0,
            initial: dict | None = None, initial_group: dict | None = None,
            verbose: bool = True) -> SearchResult:
@@ -698,9 +702,17 @@ def search(problem: Problem, budget: Budget = Budget(), *, seed: int = 0,
             log(f"  local screen {r['group']} ({lr.objective.shape[0]} candidates): "
                 f"{obj[ib]:.6g}")
 
-    # Every candidate is re-checked (constraints with rho) before it can win.
+    # Candidates are re-checked (traces, constraints with rho) before one can win, in
+    # ascending order of their recorded loss. A check compiles per static group (minutes
+    # on the robot), so it stops once a feasible one is found and the next recorded loss
+    # exceeds CHECK_STOP x its checked objective (it cannot win beyond the ~5 % by which
+    # evaluations of one point differ between compiled calls), or after MAX_CHECKS.
     checked = []
-    for c in pool + refined:
+    for c in sorted(pool + refined, key=lambda c: c.loss):
+        ok = [x for x in checked if x[1].feasible]
+        if ok and (c.loss > CHECK_STOP * min(x[1].objective for x in ok)
+                   or len(checked) >= MAX_CHECKS):
+            break
         params = dict(c.params)
         cfg = problem.group_cfg(c.group)
         hp_nb = None
