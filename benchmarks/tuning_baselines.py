@@ -32,6 +32,14 @@ point of every method is re-checked with `jaxmpc.search.check` (the same
 re-evaluation the tuner's result gets): loss, feasibility, and whether the
 plant has settled when the loss window ends.
 
+The referee. In float32 the loss of one controller depends on the compiled
+shape it is evaluated in: rounding differences between a batched and a single
+rollout flip quantised-encoder counts and move the pendulum PID's loss by ~2 %
+(2437 in a batch of 16, 2488 alone, 2464 in float64), more than most gaps
+between methods. So every method's best point (the tuner's too) is re-checked
+once more in float64, and the table ranks by that value; the float32 re-check
+and the value the method itself saw are printed beside it.
+
 Differences that remain, stated: the tuner's gradient refinement tunes the PID
 per joint (the baselines search the spec's shared gains, its declared space)
 and is not bounded by the ranges; a gradient evaluation costs about 2-4x a
@@ -349,7 +357,7 @@ def build(name: str, full: bool):
     return spec_path, s, problem, budget
 
 
-def run_problem(name, full, batch, seed, methods):
+def run_problem(name, full, batch, seed, methods, referee=True):
     spec_path, s, problem, budget = build(name, full)
     N = problem.n_variants
     groups = list(problem.all_groups())
@@ -390,6 +398,28 @@ def run_problem(name, full, batch, seed, methods):
         rows.append(row)
         print(f"  {m}: {row['loss']:.6g} ({row['evaluations']} evaluations, {wall:.1f} s + "
               f"{comp:.1f} s compile)", flush=True)
+    if referee:
+        # The referee: every method's best point re-checked in float64 (same variants,
+        # window and constraints). In float32, rounding differences between compiled
+        # shapes flip encoder counts and move the loss by ~1-2 % (measured on the
+        # pendulum PID: 2437 batched, 2488 single, 2464 in float64), more than the
+        # gaps between methods; float64 moves it by ~1e-4 %.
+        import dataclasses
+
+        import jax.numpy as jnp
+
+        jax.config.update("jax_enable_x64", True)
+        p64 = dataclasses.replace(problem, batch=S.tuning.cast(problem.batch, jnp.float64))
+        for row in rows:
+            if row["params"] is None:
+                row["loss64"], row["feasible64"] = float("inf"), False
+                continue
+            g = next(x for x in groups if S.group_name(x) == row["group"]) if row[
+                "group"] != "base" else {}
+            ch = S.check(p64, g, row["params"])
+            row["loss64"], row["feasible64"] = ch.objective, ch.feasible
+            print(f"  float64 re-check {row['method']}: {ch.objective:.6g} "
+                  f"(feasible {ch.feasible})", flush=True)
     return dict(problem=name, spec=spec_path, duration=problem.cfg.duration, variants=N,
                 groups=len(groups), budget=budget.describe(), rows=rows)
 
@@ -397,20 +427,35 @@ def run_problem(name, full, batch, seed, methods):
 def format_table(out: dict) -> str:
     lines = [f"{out['problem']} ({out['spec']}, window {out['duration']} s, {out['variants']} "
              f"variants, {out['groups']} groups)",
-             f"| method | best loss | feasible | settled | evaluations | wall [s] | "
-             f"wall+compile [s] | group | at range edge |",
-             "|---|---|---|---|---|---|---|---|---|"]
-    best = min(r["loss"] for r in out["rows"])
+             f"| method | loss, float64 re-check | loss, float32 re-check | loss seen by the "
+             f"method | feasible | settled | evaluations | wall [s] | wall+compile [s] | group | "
+             f"at range edge |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    ref = all("loss64" in r for r in out["rows"])
+    key = "loss64" if ref else "loss"
+    best = min(r[key] for r in out["rows"])
     for r in out["rows"]:
-        mark = " **(best)**" if r["loss"] == best else ""
-        lines.append(f"| {r['method']} | {r['loss']:.5g}{mark} | {r['feasible']} | "
+        mark = " **(best)**" if r[key] == best else ""
+        seen = r.get("search_loss")
+        l64 = (f"{r['loss64']:.5g}" + ("" if r["feasible64"] else " (infeasible)")) if ref else "-"
+        lines.append(f"| {r['method']} | {l64}{mark if ref else ''} | "
+                     f"{r['loss']:.5g}{'' if ref else mark} | "
+                     f"{'-' if seen is None else f'{seen:.5g}'} | {r['feasible']} | "
                      f"{r['settled']} | {r['evaluations']} | {r['wall_s']:.1f} | "
                      f"{r['wall_compile_s']:.1f} | {r['group']} | "
                      f"{', '.join(f'{k}:{v}' for k, v in r['edges'].items()) or '-'} |")
-    tuner = out["rows"][0]["loss"]
-    beaten = [r["method"] for r in out["rows"][1:] if r["loss"] < tuner]
-    lines.append("verdict: " + ("the tuner is at least as good as every baseline" if not beaten
-                                else f"BEATEN by {', '.join(beaten)}"))
+    tuner = out["rows"][0][key]
+    beaten = [r["method"] for r in out["rows"][1:] if r[key] < tuner]
+    lines.append(f"verdict ({'float64' if ref else 'float32'} re-check): " + (
+        "the tuner is at least as good as every baseline" if not beaten
+        else f"BEATEN by {', '.join(beaten)}"))
+    gaps = [abs(r["loss"] - r["search_loss"]) / max(abs(r["loss"]), 1e-300)
+            for r in out["rows"][1:] if r.get("search_loss") not in (None, float("inf"))
+            and math.isfinite(r["loss"])]
+    if gaps:
+        lines.append(f"re-check vs seen loss: up to {100 * max(gaps):.2g} % apart (float32 "
+                     f"rounding through the quantised encoders: differences below this are "
+                     f"noise)")
     return "\n".join(lines)
 
 
@@ -425,16 +470,37 @@ def main(argv=None):
                     help="candidates per compiled call (CMA-ES population, TPE batch)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--no-referee", dest="referee", action="store_false",
+                    help="skip the float64 re-check of every method's best point")
     args = ap.parse_args(argv)
     print(f"jax {jax.__version__} on {jax.default_backend()} ({platform.machine()}, "
           f"{jax.device_count()} device(s)); {'full' if args.full else 'CPU-reduced'} budgets")
-    outs = []
-    for name in args.problems.split(","):
-        out = run_problem(name, args.full, args.batch, args.seed, args.methods.split(","))
-        outs.append(out)
-        print("\n" + format_table(out), flush=True)
-        if args.json:
-            Path(args.json).write_text(json.dumps(outs, indent=1, default=str))
+    names = args.problems.split(",")
+    if len(names) > 1:
+        # One process per problem: the float64 referee turns on jax_enable_x64, which
+        # must not leak into the next problem's float32 runs.
+        import subprocess
+        import sys
+        import tempfile
+
+        outs = []
+        for name in names:
+            with tempfile.NamedTemporaryFile(suffix=".json") as tmp:
+                cmd = [sys.executable, __file__, "--problems", name, "--json", tmp.name,
+                       "--batch", str(args.batch), "--seed", str(args.seed),
+                       "--methods", args.methods] + (["--full"] if args.full else []) + (
+                       [] if args.referee else ["--no-referee"])
+                subprocess.run(cmd, check=True)
+                outs += json.loads(Path(tmp.name).read_text())
+            if args.json:
+                Path(args.json).write_text(json.dumps(outs, indent=1, default=str))
+        print("\n\n".join(format_table(o) for o in outs))
+        return 0
+    out = run_problem(names[0], args.full, args.batch, args.seed, args.methods.split(","),
+                      args.referee)
+    print("\n" + format_table(out), flush=True)
+    if args.json:
+        Path(args.json).write_text(json.dumps([out], indent=1, default=float))
     return 0
 
 
