@@ -5,7 +5,7 @@ For every tuning problem (pendulum velocity PID and MPC, robot position PID and
 MPC; built from the shipped search specs `sweeps/tune_*.toml`, so every method
 sees the spec's variants, criterion, ranges, static groups and constraints):
 
-  * tuner:   `jaxmpc.search.search` (Sobol screening of every static group,
+  * tuner:   `jaxmpc.tuning.search.search` (Sobol screening of every static group,
              constrained gradient refinement, local re-screening) at a Budget;
   * grid:    a full factorial grid (cell centres, log scale; integer H_p
              exhaustive where the grid is finer than the integers) per group;
@@ -19,7 +19,7 @@ sees the spec's variants, criterion, ranges, static groups and constraints):
              and evaluated in one call (ask/tell).
 
 The loss is the same for everyone: the spec's objective over its tuning variants
-(`tuning.variant_loss` + `tuning.aggregate`), and a point that violates a
+(`jaxmpc.tuning.variant_loss` + `aggregate`), and a point that violates a
 constraint (rho > 1 - margin at the operating point on any variant, min cable
 tension < floor, divergence) scores +inf. The budget is the tuner's: its
 candidate evaluations (screened + local-screened + checked points, each on all
@@ -28,7 +28,7 @@ per start and step, on all N variants), counted as evaluations. Every baseline
 gets that many evaluations, split equally over the static groups (the grid
 hands what an exhausted integer group cannot use to the other groups; CMA-ES
 may leave up to B - 1 unspent: it only evaluates whole populations). The best
-point of every method is re-checked with `jaxmpc.search.check` (the same
+point of every method is re-checked with `jaxmpc.tuning.search.check` (the same
 re-evaluation the tuner's result gets): loss, feasibility, and whether the
 plant has settled when the loss window ends.
 
@@ -74,9 +74,10 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from jaxmpc import constraints as cons
-from jaxmpc import search as S
-from jaxmpc import search_run
+from jaxmpc.core.pytree import cast
+from jaxmpc.tuning import constraints as cons
+from jaxmpc.tuning import search as S
+from jaxmpc.tuning import search_run
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -145,7 +146,7 @@ class Evaluator:
         names = tuple(sorted(self.names(group)))
         fixed = tuple(sorted((k, float(v)) for k, v in p.fixed.items() if k not in names))
         dummy = {n: jax.numpy.ones((K,), self.dtype) for n in names}
-        cfg = S.tuning.with_checkpoint(p.group_cfg(group), False)
+        cfg = p.group_cfg(group).replace(checkpoint=False)
         t0 = time.perf_counter()
         f = S._screen_fn(cfg, p.loss, p.objective, names, fixed).lower(dummy, p.batch).compile()
         self.compile_s[key] = time.perf_counter() - t0
@@ -368,7 +369,7 @@ def run_problem(name, full, batch, seed, methods, referee=True):
     t_tuner = time.perf_counter() - t0
     b = res.budget
     evals = (b["rollouts"] + b["gradient_evaluations"]) // N
-    rows = [dict(method="tuner (jaxmpc.search)", loss=res.check.objective,
+    rows = [dict(method="tuner (jaxmpc.tuning.search)", loss=res.check.objective,
                  feasible=res.check.feasible, settled=res.check.settled,
                  group=S.group_name(res.best.group), evaluations=evals,
                  eval_detail=f"{b['rollouts'] // N} forward + {b['gradient_evaluations'] // N} "
@@ -409,7 +410,7 @@ def run_problem(name, full, batch, seed, methods, referee=True):
         import jax.numpy as jnp
 
         jax.config.update("jax_enable_x64", True)
-        p64 = dataclasses.replace(problem, batch=S.tuning.cast(problem.batch, jnp.float64))
+        p64 = dataclasses.replace(problem, batch=cast(problem.batch, jnp.float64))
         for row in rows:
             if row["params"] is None:
                 row["loss64"], row["feasible64"] = float("inf"), False

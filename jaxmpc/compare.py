@@ -49,12 +49,16 @@ Spec (TOML; validated completely before anything compiles):
     [reference]                     # pendulum only (omit: the paper's Fig. 2 steps)
     velocity_steps = [0.5, 1.0]     # rad/s
     step_duration = 0.25            # s
-    [nominal]                       # variants vocabulary of the tuning specs
-    payload = [0.0]
-    [distribution]                  # the CVaR front (omit: nominal only)
-    payload = {uniform = [0.0, 0.3], count = 6}
-    mismatch = 0.1
+    [nominal]                       # a variant set (jaxmpc.variants vocabulary)
     seed = 0
+    [nominal.grid]
+    "payload.mass" = [0.0]
+    [distribution]                  # the CVaR front (omit: nominal only)
+    samples = 6
+    seed = 0
+    [distribution.random]           # payload unknown to the model; model errors
+    "payload.mass" = {dist = "uniform", low = 0.0, high = 0.3}
+    "model.inertia" = {dist = "lognormal", sigma = 0.1}
     [pid]                           # ranges as in a search spec's [search]
     kp = [1.0, 3000.0]
     fixed = {kb = 0.0}
@@ -93,10 +97,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxmpc import constraints as cons
 from jaxmpc import rollout as ro
-from jaxmpc import search as S
-from jaxmpc import tuning
+from jaxmpc import variants as V
+from jaxmpc.core.pytree import cast
+from jaxmpc.io import fields as F
+from jaxmpc.io.schema import Choice, Flag, ListOf, Number, SpecError, Table
+from jaxmpc.tuning import constraints as cons
+from jaxmpc.tuning import search as S
+from jaxmpc.tuning.evaluate import variants_from_spec
+from jaxmpc.tuning.objective import aggregate
+from jaxmpc.tuning.settings import DTYPES, Objective
 
 FAMILIES = ("pid", "mpc")
 FRONTS = ("nominal", "cvar")
@@ -104,24 +114,47 @@ SECTIONS = ("compare", "reference", "nominal", "distribution", "pid", "mpc", "bu
             "constraints")
 SETTLE_TAIL = 0.2  # s: the error must stay in the band over the window's last SETTLE_TAIL
 
-_F = tuning._F
-_COMPARE = {
-    "plant": _F("str", choices=ro.PLANTS, required=True),
-    "task": _F("str", choices=("position", "velocity"), required=True),
-    "duration": _F("number", lo=0.0, hi=600.0, lo_open=True, required=True),
-    "quantize": _F("bool", True),
-    "dtype": _F("str", "float32", choices=tuning.DTYPES),
-    "alpha": _F("number", 0.25, lo=0.0, hi=1.0, lo_open=True),
-    "families": _F("list_str", list(FAMILIES), choices=FAMILIES),
-}
-_REFERENCE = {
-    "velocity_steps": _F("list_num", required=True),  # checked in load_spec
-    "step_duration": _F("number", lo=0.0, hi=600.0, lo_open=True, required=True),
-}
-_BUDGET = {
-    "n_screen": _F("int", 256, lo=2, hi=1 << 20),
-    "seed": _F("int", 0, lo=0, hi=2**31 - 1),
-}
+
+def schema(plant: str) -> Table:
+    """The schema of a compare spec for `plant` (the [pid]/[mpc] ranges are checked
+    by the search spec's parser, `_family`)."""
+    any_table = Table(keys=lambda k: None, values=_Any(), default=None)
+    return Table({
+        "compare": Table({
+            "plant": F.PLANT,
+            "task": Choice(("position", "velocity")),
+            "duration": Number(0.0, 600.0, lo_open=True, unit="s"),
+            "quantize": Flag(default=True),
+            "dtype": Choice(DTYPES, default="float32"),
+            "du_weights": ListOf(Number(0.0, None), unique=True),
+            "alpha": Number(0.0, 1.0, lo_open=True, default=0.25),
+            "families": ListOf(Choice(FAMILIES), unique=True, default=list(FAMILIES)),
+        }),
+        "reference": Table({
+            "velocity_steps": ListOf(Number(-1e3, 1e3), min_len=2),
+            "step_duration": Number(0.0, 600.0, lo_open=True, unit="s"),
+        }, default=None),
+        "nominal": Table(V.schema(plant), default={}),
+        "distribution": Table(V.schema(plant), default=None),
+        "pid": any_table,
+        "mpc": any_table,
+        "budget": Table({
+            "n_screen": Number(2, 1 << 20, integer=True, default=256),
+            "seed": Number(0, 2**31 - 1, integer=True, default=0),
+        }, default={}),
+        "constraints": Table({
+            "rho_margin": Number(0.0, 1.0, default=cons.DEFAULT_RHO_MARGIN),
+            "tension_floor": Number(None, None, default=cons.DEFAULT_TENSION_FLOOR),
+            "allow_divergence": Flag(default=False),
+        }, default={}),
+    })
+
+
+class _Any:
+    default = None
+
+    def check(self, value, path, source):
+        return value
 
 
 @dataclass(frozen=True)
@@ -131,8 +164,8 @@ class CompareSpec:
     path: Path
     compare: dict
     du_weights: tuple
-    nominal: dict
-    distribution: dict | None
+    nominal: V.VariantSpec
+    distribution: V.VariantSpec | None
     reference: dict  # pendulum only: velocity_steps, step_duration (empty: the default)
     families: dict  # family -> dict(space, static, groups, fixed)
     n_screen: int
@@ -146,37 +179,15 @@ class CompareSpec:
 
 
 def _fail(source, where, got, expected):
-    raise ValueError(f"{source}: {where}: got {got!r}; expected {expected}")
-
-
-def _fields(source, section, given, schema):
-    if not isinstance(given, dict):
-        _fail(source, section, given, f"a table [{section}]")
-    for k in given:
-        if k not in schema:
-            from jaxmpc.search_run import _did_you_mean
-
-            _fail(source, f"{section}.{k}", k, f"one of {sorted(schema)}"
-                  + _did_you_mean(k, schema))
-    out = {}
-    for k, f in schema.items():
-        if k in given:
-            out[k] = tuning._check_field(f"{source}: {section}.{k}", f, given[k])
-        elif f.required:
-            raise ValueError(f"{source}: {section}.{k}: missing; expected a value")
-        else:
-            out[k] = f.default
-    return out
+    raise SpecError(source, where, repr(got), expected)
 
 
 def _family(source, name, table, controller) -> dict:
-    from jaxmpc.search_run import _did_you_mean, _parse_range
+    from jaxmpc.tuning.search_run import _did_you_mean, _parse_range
 
     allowed = S.PID_PARAMS if controller == "pid" else S.MPC_PARAMS
     static_allowed = S.PID_STATIC if controller == "pid" else S.MPC_STATIC
     space, fixed, static = {}, {}, {}
-    if not isinstance(table, dict):
-        _fail(source, name, table, f"a table [{name}]")
     for k, v in table.items():
         if k == "static":
             if not isinstance(v, dict):
@@ -195,23 +206,25 @@ def _family(source, name, table, controller) -> dict:
                 if fk not in allowed:
                     _fail(source, f"{name}.fixed.{fk}", fk, f"one of {allowed}"
                           + _did_you_mean(fk, allowed))
-                if not tuning._is_number(fv) or not math.isfinite(fv):
-                    _fail(source, f"{name}.fixed.{fk}", fv, "a finite number")
-                fixed[fk] = float(fv)
+                fixed[fk] = float(Number().check(fv, f"{name}.fixed.{fk}", source))
         else:
             if k not in allowed:
                 _fail(source, f"{name}.{k}", k, f"a parameter from {allowed}, 'static' or "
                       f"'fixed'" + _did_you_mean(k, set(allowed) | {"static", "fixed"}))
-            space[k] = _parse_range(source, f"{name}.{k}".split(".", 1)[1], v)
+            try:
+                space[k] = _parse_range(source, k, v)
+            except ValueError as e:  # its messages say "search.<k>"
+                raise SpecError(source, f"{name}.{k}", repr(v),
+                                str(e).split("expected ")[-1]) from None
     if not space:
-        raise ValueError(f"{source}: {name}: got no ranges; expected at least one of {allowed}")
+        _fail(source, name, table, f"at least one range of {allowed}")
     groups = S.expand_groups(static) if static else ()
     return dict(space=space, static=static, groups=groups, fixed=fixed)
 
 
 def load_spec(path) -> CompareSpec:
-    """Parses and validates a compare spec completely (raises ValueError naming
-    `file: section.key`)."""
+    """Parses and validates a compare spec completely (raises SpecError, a
+    ValueError, naming `file: section.key`) before anything compiles."""
     path = Path(path)
     source = path.name
     text = path.read_text()
@@ -219,55 +232,37 @@ def load_spec(path) -> CompareSpec:
         tree = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ValueError(f"{source}: not valid TOML: {e}") from None
-    for k in tree:
-        if k not in SECTIONS:
-            raise ValueError(f"{source}: unknown section [{k}]; allowed sections: "
-                             f"{', '.join(SECTIONS)}")
-    if "compare" not in tree:
-        raise ValueError(f"{source}: compare: missing table [compare]")
-    c = dict(tree["compare"])
-    if not isinstance(c, dict):
-        _fail(source, "compare", c, "a table [compare]")
-    w = c.pop("du_weights", None)
-    if (not isinstance(w, list) or not w
-            or not all(tuning._is_number(x) and math.isfinite(x) and x >= 0 for x in w)):
-        _fail(source, "compare.du_weights", w, "a non-empty list of weights >= 0 [1/A^2]")
-    comp = _fields(source, "compare", c, _COMPARE)
-    variants = tuning._SPEC["variants"]
-    nominal = _fields(source, "nominal", tree.get("nominal", {}), variants)
-    dist = (_fields(source, "distribution", tree["distribution"], variants)
-            if "distribution" in tree else None)
+    plant = tree.get("compare", {}).get("plant") if isinstance(tree.get("compare"), dict) else None
+    plant = F.PLANT.check(plant, "compare.plant", source)
+    v = schema(plant).check(tree, "", source)
+    comp = v["compare"]
+    if v["reference"] is not None and plant != "pendulum":
+        _fail(source, "reference", tree["reference"], "no [reference] for the robot (its move "
+              "is the paper's)")
+    nominal = V.parse(v["nominal"], plant, source, "nominal")
+    dist = (V.parse(v["distribution"], plant, source, "distribution")
+            if v["distribution"] is not None else None)
+    for where, vs in (("nominal", nominal), ("distribution", dist)):
+        if vs is not None and vs.static_axes:
+            _fail(source, f"{where}.grid", vs.static_axes, "no static axes here (the static "
+                  "choices are the families' [pid.static] / [mpc.static])")
     fams = {}
     for fam in comp["families"]:
-        if fam not in tree:
-            raise ValueError(f"{source}: {fam}: missing table [{fam}] (its search ranges)")
-        fams[fam] = _family(source, fam, tree[fam], fam)
-    ref = tree.get("reference", {})
-    if ref:
-        if comp["plant"] != "pendulum":
-            _fail(source, "reference", ref, "no [reference] for the robot (its move is the "
-                  "paper's)")
-        ref = _fields(source, "reference", ref, _REFERENCE)
-        vs = ref["velocity_steps"]
-        if (not isinstance(vs, list) or len(vs) < 2
-                or not all(tuning._is_number(x) and math.isfinite(x) for x in vs)):
-            _fail(source, "reference.velocity_steps", vs, "a list of >= 2 speeds [rad/s]")
-    b = _fields(source, "budget", tree.get("budget", {}), _BUDGET)
-    cc = tree.get("constraints", {})
-    allowed_c = set(cons.Constraints.__dataclass_fields__)
-    for k in cc:
-        if k not in allowed_c:
-            _fail(source, f"constraints.{k}", k, f"one of {sorted(allowed_c)}")
-    constraints = cons.Constraints(**cc)
-    spec = CompareSpec(path, comp, tuple(float(x) for x in sorted(w)), nominal, dist, ref, fams,
-                       int(b["n_screen"]), int(b["seed"]), constraints,
+        if v[fam] is None:
+            _fail(source, fam, None, f"a table [{fam}] (its search ranges)")
+        fams[fam] = _family(source, fam, v[fam], fam)
+    b = v["budget"]
+    constraints = cons.Constraints(**v["constraints"])
+    spec = CompareSpec(path, comp, tuple(float(x) for x in sorted(comp["du_weights"])),
+                       nominal, dist, v["reference"] or {}, fams, int(b["n_screen"]),
+                       int(b["seed"]), constraints,
                        hashlib.sha256(text.encode()).hexdigest()[:16])
     for fam in spec.families:  # every static group must make a valid LoopConfig
         for g in spec.families[fam]["groups"]:
             try:
                 base_cfg(spec, fam).replace(**g)
             except ValueError as e:
-                raise ValueError(f"{source}: {fam}.static: {e}") from None
+                raise SpecError(source, f"{fam}.static", repr(g), str(e)) from None
     return spec
 
 
@@ -282,24 +277,30 @@ def base_cfg(spec: CompareSpec, family: str) -> ro.LoopConfig:
 
 def variants(spec: CompareSpec, family: str):
     """(batch, n_nominal, rows): the nominal variants then the distribution's, one batch
-    (the same for both families: same payloads, mismatch factors and noise keys)."""
+    (the same for both families: same payloads, model errors and noise keys)."""
     if spec.compare["dtype"] == "float64" and not jax.config.jax_enable_x64:
         jax.config.update("jax_enable_x64", True)
     dtype = jnp.dtype(spec.compare["dtype"])
     cfg = base_cfg(spec, family)
-    base = ro.default_scenario(cfg)
-    if spec.reference:
-        e = base.reference
-        base = base._replace(reference=e.__class__(
-            horizon_velocity=e.horizon_velocity,
-            velocity_steps=jnp.asarray(spec.reference["velocity_steps"], e.velocity_steps.dtype),
-            step_duration=jnp.asarray(spec.reference["step_duration"], e.step_duration.dtype)))
-    base = tuning.cast(base, dtype)
-    nb, nrows = tuning._variants_of(cfg, spec.nominal, base)
+
+    def base_of(vs):
+        base = ro.default_scenario(cfg, seed=vs.seed)
+        if spec.reference:
+            e = base.reference
+            base = base._replace(reference=e.__class__(
+                horizon_velocity=e.horizon_velocity,
+                velocity_steps=jnp.asarray(spec.reference["velocity_steps"],
+                                           e.velocity_steps.dtype),
+                step_duration=jnp.asarray(spec.reference["step_duration"],
+                                          e.step_duration.dtype)))
+        return cast(base, dtype)
+
+    nb, nrows = variants_from_spec(cfg, spec.nominal, base_of(spec.nominal))
     if spec.distribution is None:
         return nb, len(nrows), nrows
-    db, drows = tuning._variants_of(cfg, spec.distribution, base)
-    return tuning.concat_batches(nb, db), len(nrows), nrows + drows
+    db, drows = variants_from_spec(cfg, spec.distribution, base_of(spec.distribution))
+    batch = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), nb, db)
+    return batch, len(nrows), nrows + drows
 
 
 @functools.lru_cache(maxsize=32)
@@ -364,7 +365,7 @@ def screen_family(spec: CompareSpec, family: str, batch, verbose=True) -> Screen
         keys = tuple(params)
         fixed = tuple(sorted((k, float(v)) for k, v in prob.fixed.items() if k not in params))
         t0 = time.perf_counter()
-        f = _front_screen_fn(tuning.with_checkpoint(cfg, False), keys, fixed).lower(
+        f = _front_screen_fn(cfg.replace(checkpoint=False), keys, fixed).lower(
             params, batch).compile()
         pc = jax.device_put(params, cpu)
         r = _front_rho_fn(cfg.replace(quantize=False, checkpoint=False), keys, fixed).lower(
@@ -395,7 +396,7 @@ def screen_family(spec: CompareSpec, family: str, batch, verbose=True) -> Screen
 
 
 def cvar(x: np.ndarray, alpha: float, axis=-1) -> np.ndarray:
-    """CVaR_alpha along `axis` (tuning.aggregate's definition, numpy)."""
+    """CVaR_alpha along `axis` (jaxmpc.tuning.aggregate's definition, numpy)."""
     x = np.moveaxis(np.asarray(x, np.float64), axis, -1)
     N = x.shape[-1]
     k = alpha * N
@@ -412,10 +413,10 @@ def _agg(x, kind, alpha):
 def weighted_objectives(sse, du2, weights, kind: str, alpha: float):
     """(W, K) objective of every candidate at every weight: aggregate over the
     variants of sse + w * du2, vmapped over weights and candidates."""
-    obj = tuning.Objective("mean" if kind == "nominal" else "cvar", alpha)
+    obj = Objective("mean" if kind == "nominal" else "cvar", alpha)
 
     def at(w):
-        return jax.vmap(lambda s, d: tuning.aggregate(s + w * d, obj))(sse, du2)
+        return jax.vmap(lambda s, d: aggregate(s + w * d, obj))(sse, du2)
 
     return jax.vmap(at)(weights)
 

@@ -24,11 +24,13 @@ du_weights = [0.0, 10.0, 1000.0]
 [reference]
 velocity_steps = [0.0, 1.0, 2.0]
 step_duration = 0.25
-[nominal]
-payload = [0.0]
+[nominal.grid]
+"payload.mass" = [0.0]
 [distribution]
-payload = [0.0, 0.05]
-mismatch = 0.1
+samples = 2
+[distribution.random]
+"payload.mass" = {dist = "uniform", low = 0.0, high = 0.05}
+"model.inertia_pivot" = {dist = "lognormal", sigma = 0.1}
 [pid]
 kp = [0.1, 100.0]
 ki = [1.0, 1.0e4]
@@ -69,7 +71,7 @@ def test_compare_cli_writes_fronts_and_table(tmp_path, capsys):
     (("du_weights = [0.0, 10.0, 1000.0]", "du_weights = [-1.0]"), "compare.du_weights"),
     (("[pid]\n", "[pid]\nkq = [1.0, 2.0]\n"), "pid.kq"),
     (("n_screen = 8", "n_screen = 1"), "budget.n_screen"),
-    (("mismatch = 0.1", "mismatch = -0.1"), "distribution.mismatch"),
+    (("sigma = 0.1", "sigma = -0.1"), "distribution.random"),
     (("[mpc]\nhp = [1.0, 64.0]", "[mpc]\nhp = [1.0, 64.0]\n[mpc.static]\nreference = ['x']"),
      "mpc.static"),
 ])

@@ -23,7 +23,7 @@ A search spec is a tuning spec (`jaxmpc.tuning.load_spec`: [tune], [loss],
 
 Output (never silently overwriting): everything goes to the output folder
 (default runs/tune/<spec name>): tuned.toml, summary.json, screen_<group>.csv.
-The spec's `tune.output` (a shipped file in sweeps/paper/) is written only with
+The spec's `tune.install` (a shipped file in sweeps/paper/) is written only with
 `install=True` (`jaxmpc tune SPEC --install`).
 
 Reproducibility. The Sobol points are drawn from a seeded scrambled generator,
@@ -54,10 +54,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxmpc import constraints as cons
 from jaxmpc import rollout as ro
-from jaxmpc import search as S
-from jaxmpc import tuning
+from jaxmpc.core.pytree import cast
+from jaxmpc.io.gains import read_gains
+from jaxmpc.io.toml import dump_toml
+from jaxmpc.tuning import constraints as cons
+from jaxmpc.tuning import search as S
+from jaxmpc.tuning.evaluate import variants_from_spec
+from jaxmpc.tuning.settings import LossWeights, Objective
+from jaxmpc.tuning.spec import parse_spec
 
 REPRO_RTOL = 0.05
 """Relative loss tolerance for a rerun on another platform (see the module docstring)."""
@@ -159,13 +164,11 @@ def load_search_spec(path) -> dict:
             _fail(source, f"constraints.{k}", k, f"one of {sorted(_CONSTRAINT_KEYS)}"
                   + _did_you_mean(k, _CONSTRAINT_KEYS))
     constraints = cons.Constraints(**c)
-    values = tuning.validate_spec(tree, source)
-    digest = hashlib.sha256(text.encode()).hexdigest()[:16]
-    spec = tuning.TuneSpec(path, values, digest)
+    spec = parse_spec(tree, path, text)  # the rest: the tuning spec's schema (one validator)
     groups = S.expand_groups(static) if static else ()
     for g in groups:
         try:
-            tuning._spec_cfg(spec).replace(**g)
+            spec.cfg.replace(**g)
         except ValueError as e:
             raise ValueError(f"{source}: search.static: {e}") from None
     return dict(spec=spec, space=space, static=static, groups=groups, fixed=fixed, before=before,
@@ -185,12 +188,11 @@ def build_problem(s: dict) -> tuple[S.Problem, list]:
     if t["dtype"] == "float64" and not jax.config.jax_enable_x64:
         jax.config.update("jax_enable_x64", True)
     dtype = jnp.dtype(t["dtype"])
-    cfg = tuning._spec_cfg(spec)
-    base = tuning.cast(ro.default_scenario(cfg), dtype)
-    batch, rows = tuning._variants_of(cfg, spec["variants"], base)
-    loss = tuning.LossWeights(**{k: (None if v is None else float(v))
-                                 for k, v in spec["loss"].items()})
-    objective = tuning.Objective(spec["objective"]["kind"], float(spec["objective"]["alpha"]))
+    cfg = spec.cfg
+    base = cast(ro.default_scenario(cfg, seed=spec.variants.seed), dtype)
+    batch, rows = variants_from_spec(cfg, spec.variants, base)
+    loss = LossWeights(**{k: (None if v is None else float(v)) for k, v in spec["loss"].items()})
+    objective = Objective(spec["objective"]["kind"], float(spec["objective"]["alpha"]))
     problem = S.Problem(cfg, batch, s["space"], s["groups"], loss, objective,
                         s["constraints"], s["fixed"])
     return problem, rows
@@ -204,13 +206,11 @@ def _initial(s: dict, problem: S.Problem):
     path = s.get("before")
     if cfg.controller == "pid":
         if path is not None and path.exists():
-            try:
-                gains, extra = tuning.load_gains(path, cfg.n_joints)
-                group = {k: extra[k] for k in ("derivative", "anti_windup") if k in extra}
-                return ({k: np.asarray(v).tolist() for k, v in gains._asdict().items()}, group,
-                        f"{path.parent.name}/{path.name}")
-            except ValueError:
-                pass
+            g = read_gains(path, cfg.n_joints, ignore_unknown=True)
+            group = {k: getattr(g, k) for k in ("derivative", "anti_windup")
+                     if getattr(g, k) is not None}
+            return ({k: np.asarray(v).tolist() for k, v in g.pid.items()}, group,
+                    f"{path.parent.name}/{path.name}")
         kp, ki, kd = ro.STARTING_GAINS[(cfg.plant, cfg.task)]
         return dict(kp=kp, ki=ki, kd=kd, tau_f=0.0, kb=0.0), {}, "STARTING_GAINS"
     sc = ro.default_scenario(cfg)
@@ -229,8 +229,8 @@ def _toml_params(cfg, group, params, fixed):
     g = cfg.replace(**group)
     vals = {**fixed, **params}
     table = dict(Hp=float(vals["hp"]), lam=float(vals.get("lam", 0.0)),
-                 Hc=0 if g.Hc is None else int(g.Hc), reference=g.reference,
-                 disturbance=g.disturbance, predictor=g.predictor)
+                 Hc=None if g.Hc is None else int(g.Hc), reference=g.reference,
+                 disturbance=g.disturbance)  # no Hc: the closed-form laws
     return {"mpc": table}
 
 
@@ -243,13 +243,13 @@ def write_result(path, s: dict, problem: S.Problem, res: S.SearchResult, meta: d
     best, ch = res.best, res.check
     tables = _toml_params(cfg, best.group, best.params, problem.fixed)
     c = problem.constraints
-    tables["constraints"] = dict(
+    tables["metadata.constraints"] = dict(
         rho=ch.rho, rho_max=c.rho_max, rho_margin=c.rho_margin,
         min_tension=float(np.min(ch.min_tension)) if cfg.plant == "cable_robot" else None,
         tension_floor=c.tension_floor if cfg.plant == "cable_robot" else None,
         diverged_variants=int(np.sum(ch.diverged)), feasible=ch.feasible,
         edges=", ".join(f"{k}:{v}" for k, v in sorted(res.edges.items())) or "none")
-    tables["criterion"] = dict(
+    tables["metadata.criterion"] = dict(
         loss=ch.objective, loss_description=problem.loss.describe(),
         objective=problem.objective.kind, duration=cfg.duration, quantize=cfg.quantize,
         variants=problem.n_variants, end_speed=ch.end_speed, end_error=ch.end_error,
@@ -260,10 +260,10 @@ def write_result(path, s: dict, problem: S.Problem, res: S.SearchResult, meta: d
                             else float(np.min(res.initial.min_tension))),
         before=meta.get("initial_source"))
     if res.hp_neighbours:
-        tables["criterion"]["hp_neighbours"] = json.dumps(
+        tables["metadata.criterion"]["hp_neighbours"] = json.dumps(
             {str(k): float(v) for k, v in res.hp_neighbours.items()})
     b = res.budget
-    tables["budget"] = dict(
+    tables["metadata.budget"] = dict(
         rollouts=b["rollouts"], gradient_evaluations=b["gradient_evaluations"],
         screen_candidates=b["screen_candidates"], groups=b["groups"],
         wall_s_without_compile=round(b["wall_s_without_compile"], 1),
@@ -273,8 +273,8 @@ def write_result(path, s: dict, problem: S.Problem, res: S.SearchResult, meta: d
         learning_rate=s["budget"].learning_rate, local_screen=s["budget"].local_screen,
         rho_check=str(s["budget"].rho_check), seed=s["seed"])
     # Best feasible screened objective per static group (quoted keys: they hold '=' and ',').
-    tables["search"] = {json.dumps(r["group"]): float(r["best_objective"]) for r in res.groups}
-    tables["metadata"] = dict(
+    tables["metadata.search"] = {json.dumps(r["group"]): float(r["best_objective"]) for r in res.groups}
+    meta_table = dict(
         plant=cfg.plant, task=cfg.task, controller=cfg.controller, source=best.source,
         group=S.group_name(best.group), spec=meta["spec"], spec_digest=meta["spec_digest"],
         jax_version=jax.__version__, platform=platform.platform(),
@@ -284,7 +284,11 @@ def write_result(path, s: dict, problem: S.Problem, res: S.SearchResult, meta: d
     header = ("Tuned by jaxmpc.search (Sobol screening of every static group, gradient\n"
               "refinement, constraints checked at the end). Wall times vary run to run; the\n"
               "gains and losses are reproducible (see [metadata]).")
-    text = tuning.dump_toml(tables, header)
+    # [metadata] first, its sub-tables after it (TOML nesting).
+    ordered = {k: v for k, v in tables.items() if not k.startswith("metadata")}
+    ordered["metadata"] = meta_table
+    ordered.update({k: v for k, v in tables.items() if k.startswith("metadata.")})
+    text = dump_toml(ordered, header)
     path.write_text(text)
     return path
 
@@ -296,8 +300,8 @@ def _strip_times(text: str) -> str:
 
 
 def _install(spec, tuned: Path) -> str | None:
-    """Copies a tuned.toml to the spec's tune.output (relative to the spec)."""
-    out = spec["tune"]["output"]
+    """Copies a tuned.toml to the spec's tune.install (relative to the spec)."""
+    out = spec["tune"]["install"]
     if not out:
         return None
     target = Path(out) if Path(out).is_absolute() else spec.path.parent / out
@@ -308,7 +312,7 @@ def _install(spec, tuned: Path) -> str | None:
 
 def run_search_spec(spec_path, out_dir, *, install: bool = False, force: bool = False,
                     verbose: bool = True) -> dict:
-    """Runs a search spec; writes into out_dir; installs into tune.output only
+    """Runs a search spec; writes into out_dir; installs into tune.install only
     with install=True. Returns the summary dict."""
     s = load_search_spec(spec_path)
     spec = s["spec"]
@@ -385,9 +389,12 @@ def same_result(a, b, rtol: float = 0.0) -> bool:
         return ta == tb
     A, B = tomllib.loads(ta), tomllib.loads(tb)
     ok = True
+    def sec_of(tree, sec):
+        return tree.get("metadata", {}).get(sec, {}) if sec == "criterion" else tree.get(sec, {})
+
     for sec in ("pid", "mpc", "criterion"):
-        for k, v in A.get(sec, {}).items():
-            w = B.get(sec, {}).get(k)
+        for k, v in sec_of(A, sec).items():
+            w = sec_of(B, sec).get(k)
             if isinstance(v, (int, float)) and not isinstance(v, bool):
                 ok &= isinstance(w, (int, float)) and math.isclose(v, w, rel_tol=rtol, abs_tol=1e-12)
             elif isinstance(v, list):

@@ -45,7 +45,8 @@ API (for benchmarks that call it at a given budget of rollouts):
     out = search(problem, Budget(...))                # -> SearchResult
 
 Example:
-    >>> from jaxmpc import search, rollout as R, tuning
+    >>> from jaxmpc import rollout as R, tuning
+    >>> from jaxmpc.tuning import search
     >>> cfg = R.LoopConfig(plant="pendulum", task="velocity", controller="pid", duration=2.0)
     >>> batch, _ = tuning.make_variants(cfg)
     >>> prob = search.Problem(cfg, batch, {"kp": search.Range(0.1, 100), "ki": search.Range(1, 1e4)},
@@ -68,9 +69,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxmpc import constraints as cons
-from jaxmpc import pid, rollout as ro, tuning
+from jaxmpc import pid, rollout as ro
 from jaxmpc.rollout import LoopConfig, Scenario
+from jaxmpc.tuning import constraints as cons
+from jaxmpc.tuning.objective import aggregate, variant_loss
+from jaxmpc.tuning.settings import LossWeights, Objective
 
 PID_PARAMS = ("kp", "ki", "kd", "tau_f", "kb")
 MPC_PARAMS = ("hp", "lam")
@@ -172,13 +175,13 @@ class Problem:
     Attributes:
       cfg: the base LoopConfig (plant, task, controller, duration, quantize);
         each group overrides some of its static fields.
-      batch: the tuning variants (a batched Scenario, `tuning.make_variants`),
+      batch: the tuning variants (a batched Scenario, `jaxmpc.tuning.make_variants`),
         in the dtype of the search.
       space: parameter name -> Range (PID: kp ki kd tau_f kb; MPC: hp lam).
       groups: static groups, each a dict of LoopConfig overrides
         (e.g. {"derivative": "error"}); () = the base cfg only.
-      loss: tuning.LossWeights (the paper's criterion: sse).
-      objective: tuning.Objective over the variants.
+      loss: LossWeights (the paper's criterion: sse).
+      objective: Objective over the variants.
       constraints: jaxmpc.constraints.Constraints.
       fixed: parameter values that are not searched (e.g. {"kb": 0.0}).
     """
@@ -187,8 +190,8 @@ class Problem:
     batch: Scenario
     space: dict
     groups: tuple = ()
-    loss: tuning.LossWeights = tuning.LossWeights()
-    objective: tuning.Objective = tuning.Objective()
+    loss: LossWeights = LossWeights()
+    objective: Objective = Objective()
     constraints: cons.Constraints = cons.Constraints()
     fixed: dict = field(default_factory=dict)
 
@@ -303,7 +306,7 @@ class ScreenResult(NamedTuple):
 
     Attributes:
       params: {name: (K,)} the candidates.
-      objective: (K,) the objective over the variants (tuning.aggregate).
+      objective: (K,) the objective over the variants (aggregate).
       loss, sse, min_tension: (K, N); diverged: (K, N) bool.
       rho: (K,) worst spectral radius over variants (nan where not computed).
       feasible: (K,) bool (rho not computed counts as infeasible).
@@ -323,17 +326,17 @@ class ScreenResult(NamedTuple):
 
 
 @functools.lru_cache(maxsize=64)
-def _screen_fn(cfg: LoopConfig, weights: tuning.LossWeights, objective: tuning.Objective,
+def _screen_fn(cfg: LoopConfig, weights: LossWeights, objective: Objective,
                names: tuple, fixed_items: tuple):
     fixed = dict(fixed_items)
 
     def one(params, sc):
-        loss, div, m = tuning.variant_loss(cfg, _apply(cfg, sc, params, fixed), weights)
+        loss, div, m = variant_loss(cfg, _apply(cfg, sc, params, fixed), weights)
         return dict(loss=loss, sse=m.sse, min_tension=m.min_tension, diverged=div)
 
     def per_candidate(params, batch):
         out = jax.vmap(lambda sc: one(params, sc))(batch)
-        out["objective"] = tuning.aggregate(out["loss"], objective)
+        out["objective"] = aggregate(out["loss"], objective)
         return out
 
     return jax.jit(jax.vmap(per_candidate, in_axes=(0, None)))
@@ -369,7 +372,7 @@ def screen(problem: Problem, group: dict, candidates: dict, *, rho: bool | int =
     variants of rollout). With rho=True also the spectral radius of every
     candidate (`screen_rho`); rho=int: only for that many best by objective.
     Candidates are shared by all joints."""
-    cfg = tuning.with_checkpoint(problem.group_cfg(group), False)
+    cfg = problem.group_cfg(group).replace(checkpoint=False)
     dtype = problem.batch.model.mass.dtype
     params = _as_arrays(candidates, dtype)
     fixed = tuple(sorted((k, float(v)) for k, v in problem.fixed.items() if k not in params))
@@ -444,13 +447,13 @@ END_SPEED_TOL = 0.5  # rad/s: "stopped", about 1.3 velocity quanta of the robot'
 
 
 @functools.lru_cache(maxsize=64)
-def _check_fn(cfg: LoopConfig, weights: tuning.LossWeights, fixed_items: tuple):
+def _check_fn(cfg: LoopConfig, weights: LossWeights, fixed_items: tuple):
     fixed = dict(fixed_items)
     tail = int(round(END_TAIL / cfg.Ts))
 
     def one(pv, sc):
         sc = _apply(cfg, sc, pv, fixed)
-        loss, div, m = tuning.variant_loss(cfg, sc, weights)
+        loss, div, m = variant_loss(cfg, sc, weights)
         tr = m.traces
         err = jnp.max(jnp.abs(tr.y[-tail:] - tr.ref[-tail:]))
         # The true joint speed at the end (finite differences of the true angle) for
@@ -467,7 +470,7 @@ def check(problem: Problem, group: dict, params: dict) -> Check:
     """Re-evaluates one controller (params: scalars or (n,) arrays) on every
     tuning variant with traces: objective, constraints, and whether the loss
     window ends after the plant has settled."""
-    cfg = tuning.with_checkpoint(problem.group_cfg(group), False).replace(traces=True)
+    cfg = problem.group_cfg(group).replace(checkpoint=False).replace(traces=True)
     dtype = problem.batch.model.mass.dtype
     n = cfg.n_joints
     fixed = tuple(sorted((k, float(v)) for k, v in problem.fixed.items() if k not in params))
@@ -480,7 +483,7 @@ def check(problem: Problem, group: dict, params: dict) -> Check:
     rcfg = problem.group_cfg(group).replace(quantize=False, checkpoint=False)
     rho = float(np.max(_rho_fn(rcfg, tuple(pv), fixed)(
         jax.tree_util.tree_map(lambda x: x[None], pv), problem.batch)))
-    obj = float(tuning.aggregate(jnp.asarray(out["loss"]), problem.objective))
+    obj = float(aggregate(jnp.asarray(out["loss"]), problem.objective))
     c = problem.constraints
     feas = bool(cons.feasible(c, np.array([rho]), np.array([np.min(out["min_tension"])]),
                               np.array([np.any(out["diverged"])]))[0])
@@ -541,6 +544,8 @@ def _refine_gradient(problem: Problem, group: dict, starts: list[dict], budget: 
                      dtype) -> tuple[list[Candidate], dict]:
     """tuning.tune multi-start from the screened points (PID per joint; the
     closed-form MPC's real H_p), with the constraints as a rejection test."""
+    from jaxmpc.tuning.optimize import tune as _tune
+
     cfg = problem.group_cfg(group)
     n = cfg.n_joints
     first = jax.tree_util.tree_map(lambda x: x[0], problem.batch)
@@ -552,7 +557,7 @@ def _refine_gradient(problem: Problem, group: dict, starts: list[dict], budget: 
             gains_list.append(pid.PIDGains(*(np.full(n, float(vals.get(f, np.asarray(
                 getattr(first.pid, f)).ravel()[0]))) for f in pid.PIDGains._fields)))
         base = gains_list[0]
-        res = tuning.tune(cfg, problem.batch, tunable=names, per_joint=True, gains=base,
+        res = _tune(cfg, problem.batch, tunable=names, per_joint=True, gains=base,
                           loss=problem.loss, objective=problem.objective, optimizer="adam",
                           learning_rate=budget.learning_rate, clip_norm=budget.clip_norm,
                           schedule=budget.schedule, steps=budget.steps,
@@ -570,7 +575,7 @@ def _refine_gradient(problem: Problem, group: dict, starts: list[dict], budget: 
         hp_starts = [float(s["hp"]) for s in starts]
         fixed = {k: v for k, v in starts[0].items() if k != "hp"}
         batch = jax.vmap(lambda sc: _apply(cfg, sc, fixed, problem.fixed))(problem.batch)
-        res = tuning.tune(cfg, batch, tunable=("hp",), loss=problem.loss,
+        res = _tune(cfg, batch, tunable=("hp",), loss=problem.loss,
                           objective=problem.objective, optimizer="adam",
                           learning_rate=budget.learning_rate, clip_norm=budget.clip_norm,
                           schedule=budget.schedule, steps=budget.steps, start_hps=hp_starts,
