@@ -47,8 +47,7 @@ def _time(f, x, repeats: int) -> tuple[float, float]:
 def _plant_only(cfg: ro.LoopConfig, base: ro.Scenario, n: int, repeats: int):
     """Open-loop plant steps under the holding torque: (variant-steps/s, us/step, compile s)."""
     plant = ro.plant_functions(cfg)
-    init = (plant.initial_state(base.plant) if cfg.plant == "pendulum"
-            else plant.initial_state(base.plant, base.reference))
+    init = plant.initial_state(base.plant, base.reference)
     torque = ro.holding_current(cfg, base.plant, base.reference) * base.plant.torque_constant
     masses = jnp.linspace(0.9, 1.1, n, dtype=base.plant.mass.dtype) * base.plant.mass
 

@@ -1,4 +1,5 @@
-"""Command line: `jaxmpc sweep | report | replay | tune | stability | reproduce | export-mjcf`.
+"""Command line: `jaxmpc sweep | report | replay | tune | stability | reproduce | compare |
+export-mjcf`.
 
 Every subcommand validates its inputs completely before anything compiles. Every
 error reaches one handler (`main`): one line on stderr, "jaxmpc: error: ...", and
@@ -147,6 +148,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("reproduce", help="the paper's experiments: figures and table")
     reproduce.add_reproduce_arguments(p)
     p.set_defaults(func=reproduce.main_reproduce)
+
+    from jaxmpc import compare
+
+    p = sub.add_parser("compare", help="Pareto fronts (tracking error vs RMS du), PID vs MPC")
+    compare.add_compare_arguments(p)
+    p.set_defaults(func=compare.main_compare)
 
     p = sub.add_parser("export-mjcf", help="write the MuJoCo models of both plants")
     p.add_argument("--out", default="mjcf")

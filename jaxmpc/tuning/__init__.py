@@ -59,7 +59,10 @@ variant has no gradient).
 
 Layout: `settings` (the static settings), `objective` (loss, aggregate,
 gradient), `optimize` (the multi-start loop and `tune`), `evaluate` (metrics, H_p
-sweeps, the tuning variants), `spec` and `run` (`jaxmpc tune SPEC`).
+sweeps, the tuning variants), `spec` and `run` (`jaxmpc tune SPEC`); `search`
+(Sobol screening of every static group, then refinement by `tune`, issue 12),
+`constraints` (rho at the hold, cable tension, divergence) and `search_run`
+(`jaxmpc tune SPEC` for specs with a [search] table).
 
 Memory (XLA temporaries of jit(grad(loss)) for one 500-step = 1 s robot
 position rollout, from `compiled.memory_analysis()` of jit(grad(loss))):
@@ -94,8 +97,13 @@ from jaxmpc.tuning.run import (add_tune_arguments, format_table, main_tune, resu
 from jaxmpc.tuning.settings import (GAIN_NAMES, OBJECTIVES, SCHEDULES, TUNABLE, Layout,
                                     LossWeights, Objective, OptimizerSpec, Setup)
 from jaxmpc.tuning.spec import TuneSpec, load_spec
+from jaxmpc.tuning import constraints, search, search_run  # noqa: E402  (screen + refine)
+from jaxmpc.tuning.constraints import Constraints
+from jaxmpc.tuning.search import Budget, Problem, Range, screen, screen_rho
+from jaxmpc.tuning.search import search as search_tune
 
 __all__ = [
+    "Budget", "Constraints", "Problem", "Range", "screen", "screen_rho", "search_tune",
     "GAIN_NAMES", "Layout", "LossWeights", "MISMATCH_FIELDS", "OBJECTIVES", "Objective",
     "OptimizerSpec", "SCHEDULES", "Setup", "TUNABLE", "TrainState", "TuneResult", "TuneSpec",
     "add_tune_arguments", "aggregate", "as_batch", "best_horizon", "best_unflagged", "evaluate",

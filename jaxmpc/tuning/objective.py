@@ -109,14 +109,14 @@ def objective_value(setup: Setup, theta: dict, batch: Scenario, base_gains, base
 
 def objective_and_grad(setup: Setup, theta: dict, batch: Scenario, base_gains, base_hp):
     """(objective, gradient dict, aux) at theta; aux = dict(losses (N,), diverged (N,),
-    dropped (N,) per-variant gradients dropped as non-finite)."""
+    dropped (N,) per-variant gradients dropped as non-finite, min_tension (N,) [N])."""
 
     def one(th, sc):
         gains, hp = parameters_to_controls(th, setup.layout, base_gains, base_hp)
-        loss, div, _ = variant_loss(setup.cfg, with_controls(sc, gains, hp), setup.weights)
-        return loss, div
+        loss, div, m = variant_loss(setup.cfg, with_controls(sc, gains, hp), setup.weights)
+        return loss, (div, jax.lax.stop_gradient(m.min_tension))
 
-    (losses, diverged), grads = jax.vmap(
+    (losses, (diverged, min_tension)), grads = jax.vmap(
         jax.value_and_grad(one, has_aux=True), in_axes=(None, 0))(theta, batch)
     finite = jax.vmap(lambda g: all_finite(g))(grads)
     usable = finite & ~diverged
@@ -126,4 +126,5 @@ def objective_and_grad(setup: Setup, theta: dict, batch: Scenario, base_gains, b
         lambda g: jnp.tensordot(weights, jnp.where(
             usable.reshape((-1,) + (1,) * (g.ndim - 1)), g, 0.0), axes=1), grads)
     value = aggregate(losses, setup.objective)
-    return value, grad, dict(losses=losses, diverged=diverged, dropped=~finite & ~diverged)
+    return value, grad, dict(losses=losses, diverged=diverged, dropped=~finite & ~diverged,
+                             min_tension=min_tension)

@@ -52,13 +52,35 @@ def _init_states(setup: Setup, thetas, learning_rate) -> TrainState:
                       jnp.ones(starts, dtype))
 
 
+def _violates(setup: Setup, theta, batch, base_gains, base_hp, aux) -> jax.Array:
+    """() bool: theta breaks setup.constraints on some variant (tension floor,
+    divergence, and when `check_rho` the spectral radius at the hold)."""
+    from jaxmpc.tuning import constraints as constraints_mod
+    from jaxmpc.tuning.objective import with_controls
+
+    c = setup.constraints
+    bad = jnp.min(aux["min_tension"]) < c.tension_floor
+    if not c.allow_divergence:
+        bad = bad | jnp.any(aux["diverged"])
+    if c.check_rho:
+        gains, hp = parameters_to_controls(jax.lax.stop_gradient(theta), setup.layout,
+                                           base_gains, base_hp)
+        rho = jax.vmap(lambda sc: constraints_mod.rho_of(
+            setup.cfg.replace(checkpoint=False), with_controls(sc, gains, hp)))(batch)
+        bad = bad | ~(jnp.max(rho) <= c.rho_max)
+    return bad
+
+
 @functools.partial(jax.jit, static_argnames=("setup",))
 def _step(setup: Setup, state: TrainState, batch, base_gains, base_hp):
     """Evaluates every start at its current theta, then takes one step.
 
     Per start: a point with more diverged variants than the best point, or an
-    objective above `reject_factor` x best, is rejected: the start returns to
-    its best point and its step scale halves (its optax state is kept). Otherwise
+    objective above `reject_factor` x best, or (with `setup.constraints`) a point
+    that breaks a constraint, is rejected: the start returns to its best point
+    and its step scale halves (its optax state is kept). A start with no
+    feasible point yet keeps stepping from an infeasible one, recording no best
+    (its best stays inf until it finds a feasible point). Otherwise
     the optimiser's update (`OptimizerSpec.build`: clipping, the optimiser, the
     schedule, all inside `optax.apply_if_finite`, which skips a non-finite
     gradient) times the scale is applied.
@@ -71,15 +93,20 @@ def _step(setup: Setup, state: TrainState, batch, base_gains, base_hp):
         value, grad, aux = objective_and_grad(setup, theta, batch, base_gains, base_hp)
         n_div = jnp.sum(aux["diverged"]).astype(jnp.int32)
         finite = all_finite(grad) & jnp.isfinite(value)
-        reject = (n_div > st.best_diverged) | (value > factor * st.best_value)
-        better = ~reject & (value < st.best_value)
+        infeasible = jnp.zeros((), bool)
+        if setup.constraints is not None:
+            infeasible = _violates(setup, theta, batch, base_gains, base_hp, aux)
+        has_best = jnp.isfinite(st.best_value)
+        reject = ((n_div > st.best_diverged) | (value > factor * st.best_value)
+                  | (infeasible & has_best))
+        better = ~reject & ~infeasible & (value < st.best_value)
         pick = lambda c, a, b: jax.tree_util.tree_map(  # noqa: E731
             lambda x, y: jnp.where(c, x, y), a, b)
         best_theta = pick(better, theta, st.best_theta)
         best_value = jnp.where(better, value, st.best_value)
         best_div = jnp.where(better, n_div, st.best_diverged)
         info = dict(value=value, diverged=n_div, dropped=jnp.sum(aux["dropped"]),
-                    skipped=~reject & ~finite, rejected=reject,
+                    skipped=~reject & ~finite, rejected=reject, infeasible=infeasible,
                     grad_norm=jnp.where(finite, optax.tree.norm(grad), 0.0))
         updates, opt_state = tx.update(grad, st.opt_state, theta)
         stepped = optax.apply_updates(theta, jax.tree_util.tree_map(
@@ -139,6 +166,8 @@ class TuneResult(NamedTuple):
     setup: Setup
     seed: int
     learning_rate: float
+    infeasible_steps: np.ndarray | None = None
+    """(starts,) steps rejected because the point broke setup.constraints."""
 
 
 
@@ -207,6 +236,9 @@ def tune(
     hp_check: tuple[int, int] | None = (1, None),
     hp_tie_rtol: float = 1e-3,
     callback: Callable[[int, np.ndarray, float], None] | None = None,
+    start_gains: Sequence[pid.PIDGains] | None = None,
+    start_hps: Sequence[float] | None = None,
+    constraints: Any = None,
 ) -> TuneResult:
     """Tunes PID gains (or the MPC's real H_p) by gradient descent through the loop.
 
@@ -239,6 +271,12 @@ def tune(
         within this relative tolerance of the sweep's best.
       callback: called each step as callback(step, objective values (starts,), best
         objective so far (never increases)).
+      start_gains, start_hps: explicit starting points (multi-start from the
+        best points of a screening, `jaxmpc.tuning.search`): one start per
+        entry (equal lengths when both are given); `starts` and `spread` are
+        then ignored, and start 0 is the first entry.
+      constraints: a `jaxmpc.tuning.constraints.Constraints`: a step landing on
+        a point that breaks it is rejected like a diverging one (see `_step`).
     Returns:
       TuneResult. Reproducible: the same inputs and seed give the same result.
     """
@@ -274,24 +312,41 @@ def tune(
                         float(reject_factor), schedule, steps)
     opt.build(learning_rate)  # fails now on bad names or options
     layout = Layout(names, bool(per_joint), cfg.n_joints)
-    setup = Setup(cfg, layout, loss, objective, opt)
+    setup = Setup(cfg, layout, loss, objective, opt, constraints)
 
     fdtype = first.model.mass.dtype
-    theta0 = initial_parameters(layout, base_gains, float(base_hp), cfg.Ts, fdtype)
-    key = jax.random.PRNGKey(seed)
-    leaves, treedef = jax.tree_util.tree_flatten(theta0)
-    keys = jax.random.split(key, len(leaves))
-    stacked = []
-    for leaf, k in zip(leaves, keys):
-        noise = spread * jax.random.normal(k, (starts,) + leaf.shape, fdtype)
-        noise = noise.at[0].set(0.0)
-        stacked.append(leaf[None] + noise)
-    thetas = jax.tree_util.tree_unflatten(treedef, stacked)
+    if start_gains is not None or start_hps is not None:
+        count = len(start_gains) if start_gains is not None else len(start_hps)
+        if start_gains is not None and start_hps is not None and len(start_hps) != count:
+            raise ValueError(f"start_hps: got {len(start_hps)} values; expected {count} "
+                             "(one per start_gains entry)")
+        if count < 1:
+            raise ValueError("start_gains / start_hps: expected at least one starting point")
+        points = []
+        for i in range(count):
+            g = base_gains if start_gains is None else pid.PIDGains(*(
+                jnp.broadcast_to(jnp.asarray(x, fdtype), (cfg.n_joints,)) for x in start_gains[i]))
+            h = float(base_hp) if start_hps is None else float(start_hps[i])
+            points.append(initial_parameters(layout, g, h, cfg.Ts, fdtype))
+        starts = count
+        thetas = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *points)
+    else:
+        theta0 = initial_parameters(layout, base_gains, float(base_hp), cfg.Ts, fdtype)
+        key = jax.random.PRNGKey(seed)
+        leaves, treedef = jax.tree_util.tree_flatten(theta0)
+        keys = jax.random.split(key, len(leaves))
+        stacked = []
+        for leaf, k in zip(leaves, keys):
+            noise = spread * jax.random.normal(k, (starts,) + leaf.shape, fdtype)
+            noise = noise.at[0].set(0.0)
+            stacked.append(leaf[None] + noise)
+        thetas = jax.tree_util.tree_unflatten(treedef, stacked)
     state = _init_states(setup, thetas, learning_rate)
 
     history, norms, times = [], [], []
     skipped = np.zeros(starts, np.int64)
     rejected = np.zeros(starts, np.int64)
+    infeasible = np.zeros(starts, np.int64)
     dropped = diverged_total = 0
     t_start = time.perf_counter()
     compile_time = 0.0
@@ -309,6 +364,7 @@ def tune(
         if it < steps:
             skipped += np.asarray(info["skipped"])
             rejected += np.asarray(info["rejected"])
+            infeasible += np.asarray(info["infeasible"])
             norms.append(np.asarray(info["grad_norm"], np.float64))
         if callback is not None:
             callback(it, values, float(np.min(np.asarray(state.best_value))))
@@ -357,4 +413,4 @@ def tune(
         rejected_steps=rejected, dropped_gradients=dropped, diverged_evaluations=diverged_total,
         grad_norms=np.stack(norms) if norms else np.zeros((0, starts)),
         times=np.asarray(times), compile_time=compile_time, setup=setup, seed=seed,
-        learning_rate=float(learning_rate))
+        learning_rate=float(learning_rate), infeasible_steps=infeasible)

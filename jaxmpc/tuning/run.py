@@ -250,6 +250,15 @@ def add_tune_arguments(parser) -> None:
 
 def main_tune(args) -> int:
     """Runs `jaxmpc tune` from parsed arguments; returns the exit status."""
+    from jaxmpc.tuning import search_run
+
+    if search_run.has_search(args.spec):
+        # A spec with [search]: Sobol screening of every static group, constrained
+        # refinement, checks (jaxmpc.tuning.search).
+        out = args.out or str(Path("runs") / "tune" / Path(args.spec).stem)
+        search_run.run_search_spec(args.spec, out, install=args.install, force=args.force,
+                                   verbose=not args.quiet)
+        return 0
     summary = run_tune_spec(args.spec, args.out, force=args.force, verbose=not args.quiet,
                             install=args.install)
     if summary.get("cached"):

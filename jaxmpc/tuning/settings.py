@@ -11,7 +11,7 @@ import optax
 
 from jaxmpc.rollout import LoopConfig
 
-GAIN_NAMES = ("kp", "ki", "kd", "tau_f")
+GAIN_NAMES = ("kp", "ki", "kd", "tau_f", "kb")
 TUNABLE = GAIN_NAMES + ("hp",)
 OBJECTIVES = ("mean", "cvar")
 SCHEDULES = ("constant", "cosine")
@@ -152,3 +152,4 @@ class Setup:
     weights: LossWeights
     objective: Objective
     optimizer: OptimizerSpec
+    constraints: Any = None  # jaxmpc.tuning.constraints.Constraints or None (rejection test)
