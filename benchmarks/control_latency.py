@@ -54,6 +54,8 @@ def _parse():
     ap.add_argument("--warmup", type=int, default=200)
     ap.add_argument("--batch", type=int, default=16384, help="instances for the batched rows")
     ap.add_argument("--no-pin", action="store_true", help="do not pin to one CPU core")
+    ap.add_argument("--no-osqp", action="store_true", help="skip the OSQP comparison")
+    ap.add_argument("--only", nargs="*", help="rows whose name contains one of these words")
     return ap.parse_args()
 
 
@@ -65,7 +67,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from jaxmpc import cable_robot, mpc  # noqa: E402
+from jaxmpc import cable_robot, mpc, realtime  # noqa: E402
 
 PAPER_US = {"pid": 506.0, "predictive": 281.0, "pd": 209.0}
 HP_VEL, HP_POS, HC = 11, 14, 3
@@ -148,6 +150,12 @@ def controllers(s):
         M, h = cable_robot.terms(p, pos, quat, qd)
         return pos_law(M, h, theta, qd, r, dr, d)
 
+    def pos_full_old(theta, qd, gpos, gquat, r, dr, d):
+        # the array / jvp implementation before the unrolled kernels
+        pos, quat, _ = cable_robot._forward_kinematics_reference(p, theta, gpos, gquat)
+        M, h = cable_robot._terms_reference(p, pos, quat, qd)
+        return pos_law(M, h, theta, qd, r, dr, d)
+
     def gen_law(M, h, q, qd, r, dr, d, u_prev):
         return mpc.general_position_control(M, h, K, q, qd, r, dr, d, u_prev, HP_POS, HC, Q, lam,
                                             Ts, Hp_max=HP_POS)
@@ -166,8 +174,15 @@ def controllers(s):
          (s["pos"], s["quat"], s["theta_dot"], s["r_vel"], s["d"]), None),
         ("velocity (19) + FK + model terms", vel_full, fk_args + (s["r_vel"], s["d"]), None),
         ("position (30), law only", pos_law, law_args, None),
-        ("position (30) + FK + model terms", pos_full, fk_args + (s["r"], s["dr"], s["d"]),
+        ("position (30) + FK + terms, old path (jit)", pos_full_old,
+         fk_args + (s["r"], s["dr"], s["d"]), None),
+        ("position (30) + FK + model terms (jit)", pos_full, fk_args + (s["r"], s["dr"], s["d"]),
          "predictive"),
+        ("position (30) + FK + model terms (AOT)", ("aot_of", pos_full),
+         fk_args + (s["r"], s["dr"], s["d"]), None),
+        ("full step, AOT (realtime, array, FK x4)", ("rt", "array", 4), None, "predictive"),
+        ("full step, AOT (realtime, array, FK x3)", ("rt", "array", 3), None, "predictive"),
+        ("full step, AOT (realtime, unrolled, FK x3)", ("rt", "unrolled", 3), None, None),
         (f"general position MPC Hc={HC}, law only", gen_law, law_args + (s["u_prev"],), None),
         (f"general position MPC Hc={HC} + FK + terms", gen_full,
          fk_args + (s["r"], s["dr"], s["d"], s["u_prev"]), None),
@@ -193,6 +208,42 @@ def controllers(s):
     else:
         rows.append(("TODO: PID / PD rows (jaxmpc.pid not found)", None, None, "pid"))
     return rows
+
+
+def _interleaved(s, rounds: int = 40, per_round: int = 100):
+    """jit vs AOT vs the old path of the same full step, timed round-robin."""
+    p, Ts, K = s["p"], s["Ts"], s["K_tau"]
+
+    def full(fk, terms, iters):
+        def f(theta, qd, gpos, gquat, r, dr, d):
+            pos, quat, _ = fk(p, theta, gpos, gquat, iters)
+            M, h = terms(p, pos, quat, qd)
+            return mpc.position_control(M, h, K, theta, qd, r, dr, d, HP_POS, Ts)
+        return f
+
+    args = (s["theta"], s["theta_dot"], s["guess_pos"], s["guess_quat"], s["r"], s["dr"], s["d"])
+    old = full(cable_robot._forward_kinematics_reference, cable_robot._terms_reference, 4)
+    new = full(cable_robot.forward_kinematics, cable_robot.terms, 4)
+    inputs = jnp.concatenate([s["theta"], s["r"], s["dr"]])
+    cands = [("old path (array FK x4 + terms), jit", jax.jit(old), args),
+             ("unrolled kernels (FK x4 + terms), jit", jax.jit(new), args),
+             ("old path, AOT compiled", jax.jit(old).lower(*args).compile(), args)]
+    for impl, it in (("array", 4), ("array", 3), ("array", 2), ("unrolled", 3)):
+        step, state = realtime.compiled_position_step(p, HP_POS, s["pos"], fk_iterations=it,
+                                                      impl=impl)
+        cands.append((f"realtime.compiled_position_step {impl} FK x{it}", step, (state, inputs)))
+    times = {name: [] for name, _, _ in cands}
+    for _, f, a in cands:
+        for _ in range(ARGS.warmup):
+            jax.block_until_ready(f(*a))
+    for _ in range(rounds):
+        for name, f, a in cands:
+            for _ in range(per_round):
+                t0 = time.perf_counter()
+                jax.block_until_ready(f(*a))
+                times[name].append(time.perf_counter() - t0)
+    return [(name, *(1e6 * float(np.percentile(times[name], q)) for q in (50, 10, 90)))
+            for name, _, _ in cands]
 
 
 # ---------------------------------------------------------------------- OSQP
@@ -324,8 +375,31 @@ def main():
     s = scenario()
     table = []
     for name, fn, args, paper in controllers(s):
+        if ARGS.only and not any(w in name for w in ARGS.only):
+            continue
         if fn is None:
             table.append((name, float("nan"), float("nan"), float("nan"), paper))
+            continue
+        if isinstance(fn, tuple) and fn[0] == "aot_of":  # the same function, AOT-compiled
+            t0 = time.perf_counter()
+            compiled = jax.jit(fn[1]).lower(*args).compile()
+            jax.block_until_ready(compiled(*args))
+            compile_s = time.perf_counter() - t0
+            med, p90 = _median_us(compiled, *args)
+            table.append((name, med, p90, compile_s, paper))
+            continue
+        if isinstance(fn, tuple) and fn[0] == "rt":
+            # jaxmpc.realtime: the full step (encoder rate, FK, terms, d, law, clip,
+            # prediction) AOT-compiled, flat state: what a 500 Hz driver calls.
+            t0 = time.perf_counter()
+            step, state = realtime.compiled_position_step(s["p"], HP_POS, s["pos"],
+                                                          fk_iterations=fn[2], impl=fn[1])
+            inputs = jnp.concatenate([s["theta"], s["r"], s["dr"]])
+            u, _ = jax.block_until_ready(step(state, inputs))
+            compile_s = time.perf_counter() - t0
+            assert np.all(np.isfinite(np.asarray(u))), name
+            med, p90 = _median_us(step, state, inputs)
+            table.append((name, med, p90, compile_s, paper))
             continue
         t0 = time.perf_counter()
         jitted = jax.jit(fn)
@@ -334,6 +408,8 @@ def main():
         assert u.dtype == jnp.float32 and np.all(np.isfinite(np.asarray(u))), name
         med, p90 = _median_us(jitted, *args)
         table.append((name, med, p90, compile_s, paper))
+
+    interleaved = _interleaved(s)
 
     # Batched closed form: vmap the position law (30) over B random states.
     B = ARGS.batch
@@ -349,9 +425,10 @@ def main():
     batched = jax.jit(jax.vmap(lambda M, h, q, qd, r, dr, d: mpc.position_control(
         M, h, K, q, qd, r, dr, d, HP_POS, Ts)))
     closed_batched_us = _batched_us(batched, batched_args)
-    closed_call_us = next(t[1] for t in table if t[0].startswith("position (30), law only"))
+    closed_call_us = next((t[1] for t in table if t[0].startswith("position (30), law only")),
+                          float("nan"))
 
-    osqp_lines = osqp_section(s, closed_call_us, closed_batched_us)
+    osqp_lines = [] if ARGS.no_osqp else osqp_section(s, closed_call_us, closed_batched_us)
 
     print()
     print(f"Per-step latency, one robot (6 joints), float32, jitted, one CPU core "
@@ -368,6 +445,11 @@ def main():
         print(f"{name:44s} {med:10.1f} {p90:8.1f} {comp:10.2f} {ref:>17s}")
     print(f"{'position (30), batched, per instance':44s} {closed_batched_us:10.3f} "
           f"{'':8s} {'':10s} {'':>17s}   (vmap B={B})")
+    print()
+    print("Interleaved (round-robin, the same load for every row): the full position-MPC step")
+    print(f"{'step':44s} {'median us':>10s} {'p10 us':>8s} {'p90 us':>8s}")
+    for name, med, p10, p90 in interleaved:
+        print(f"{name:44s} {med:10.1f} {p10:8.1f} {p90:8.1f}")
     print()
     for line in osqp_lines:
         print(line)

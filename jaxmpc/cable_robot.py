@@ -303,6 +303,22 @@ def forward_kinematics(
     return cable_kernels.forward_kinematics(p, theta, position_guess, quat_guess, iterations)
 
 
+def _forward_kinematics_reference(p: CableRobotParams, theta, position_guess, quat_guess,
+                                  iterations: int = 4):
+    """`forward_kinematics` with jnp arrays (the test oracle and the old path)."""
+    position, quat = position_guess, quat_guess
+    for _ in range(iterations):
+        v, ra = cable_vectors(p, position, quat)
+        rho = jnp.sqrt(jnp.sum(v * v, axis=-1))
+        A = jnp.concatenate([v, jnp.cross(ra, v)], axis=-1)
+        err = rho / p.pulley_radius - theta
+        dx = -linalg.solve(A, p.pulley_radius * rho * err)
+        position = position + dx[:3]
+        quat = quat_normalize(quat_multiply(quat_exp(dx[3:]), quat))
+    residual = jnp.max(jnp.abs(inverse_kinematics(p, position, quat) - theta))
+    return position, quat, residual
+
+
 # ------------------------------------------------------------ inertia, model
 
 

@@ -19,14 +19,23 @@ def _axpy(a, x, y):
     return jax.tree_util.tree_map(lambda xi, yi: yi + a * xi, x, y)
 
 
-def rk4(f: Callable[[Y], Y], y: Y, h) -> Y:
+def rk4(f: Callable[[Y], Y], y: Y, h, unroll: bool = False) -> Y:
     """One classical Runge-Kutta step of y' = f(y) with step h (4th order).
 
-    `y` and `f(y)` are pytrees of the same structure. The four stages run in a
-    `lax.scan`, so `f` appears once in the compiled graph: for the cable robot
-    this cuts compile time about fourfold.
+    `y` and `f(y)` are pytrees of the same structure. By default the four
+    stages run in a `lax.scan`, so `f` appears once in the compiled graph: for
+    the cable robot this cuts compile time about fourfold (and unrolled, XLA
+    re-fuses cheap chains across stages). `unroll=True` writes the stages out
+    (same arithmetic): for a cheap `f` such as the pendulum's it saves the
+    loop (on a GPU, a loop iteration is a kernel launch and a host sync).
     """
     dtype = jnp.result_type(*jax.tree_util.tree_leaves(y))
+    if unroll:
+        acc, k = y, None
+        for shift, weight in zip(_STAGE_SHIFT, _STAGE_WEIGHT):
+            k = f(y if k is None else _axpy(jnp.asarray(shift, dtype) * h, k, y))
+            acc = _axpy(jnp.asarray(weight, dtype) * h, k, acc)
+        return acc
     shifts = jnp.asarray(_STAGE_SHIFT, dtype)
     weights = jnp.asarray(_STAGE_WEIGHT, dtype)
 

@@ -33,7 +33,8 @@ import jax.numpy as jnp
 from jaxmpc import integrators
 from jaxmpc.params import Spec, build, packaged_toml, parse, pytree_dataclass, read_toml
 
-_STATIC = ("substeps",)
+_STATIC = ("substeps", "integrator")
+RK4, SEMI_IMPLICIT_EULER = 0, 1
 
 
 @pytree_dataclass(static=_STATIC)
@@ -53,7 +54,9 @@ class PendulumParams:
       coulomb_velocity_scale: v_c of the tanh smoothing [rad/s], plant only.
       encoder_counts_per_rev: encoder resolution [counts/rev].
       servo_rate_hz: control rate [Hz].
-      substeps: RK4 substeps per plant step (static).
+      substeps: integrator substeps per plant step (static).
+      integrator: RK4 (0, default) or SEMI_IMPLICIT_EULER (1: symplectic Euler,
+        velocity first, 1st order, one evaluation per substep) (static).
     """
 
     gravity: jax.Array
@@ -69,6 +72,7 @@ class PendulumParams:
     encoder_counts_per_rev: jax.Array
     servo_rate_hz: jax.Array
     substeps: int = 2
+    integrator: int = 0
 
 
 @pytree_dataclass()
@@ -102,6 +106,8 @@ PARAM_SPECS = (
     Spec("motor.encoder_counts_per_rev", "encoder_counts_per_rev", 1.0, 2.0**32,
          integer=True, unit="counts/rev"),
     Spec("simulation.substeps", "substeps", 1, 1000, integer=True, default=2),
+    # 0 = RK4 (default), 1 = semi-implicit Euler (benchmarks/integrator_accuracy.py).
+    Spec("simulation.integrator", "integrator", 0, 1, integer=True, default=0),
 )
 
 
@@ -218,8 +224,13 @@ def step(p: PendulumParams, state: PendulumState, torque: jax.Array, dt) -> Pend
     def f(s: PendulumState) -> PendulumState:
         return PendulumState(s.qd, acceleration(p, s.q, s.qd, torque))
 
+    if p.integrator == SEMI_IMPLICIT_EULER:
+        for _ in range(p.substeps):
+            qd = state.qd + h * acceleration(p, state.q, state.qd, torque)
+            state = PendulumState(state.q + h * qd, qd)
+        return state
     for _ in range(p.substeps):
-        state = integrators.rk4(f, state, h)
+        state = integrators.rk4(f, state, h, unroll=True)
     return state
 
 

@@ -1,0 +1,109 @@
+"""A deployable controller step: AOT-compiled, called without jit dispatch.
+
+For a real robot at 500 Hz, the control step must run in well under 2 ms,
+every time. `jax.jit(f)(x)` pays for a cache lookup, pytree handling and
+argument checks on every call (about 8 us on one core, more for many
+arguments). `compiled_position_step` compiles the whole position-MPC step
+once, ahead of time (`jax.jit(f).lower(args).compile()`), with its state in
+ONE flat float array, so each call is one call of the compiled executable
+with two arrays in and two out.
+
+One call does (paper eq. (30), paper-notes 6a and 9):
+  encoder angles theta (6,) [rad] -> backward-difference rate (T_s)
+  -> forward kinematics (Newton, warm-started at the last pose)
+  -> model terms (M, h_N) -> d = theta - the model's last prediction
+  -> position law (30) with H_p -> clip to +-current_limit
+  -> the model's prediction of the next theta (for the next d).
+
+Example (the loop a 500 Hz driver runs):
+    >>> from jaxmpc import cable_robot, realtime
+    >>> p = cable_robot.default_params()
+    >>> step, state = realtime.compiled_position_step(p, Hp=14, start=[0.0, 0.0, 0.4])
+    >>> # every 2 ms: theta from the encoders, r = theta_ref(t_{k+1}), dr = r - theta_ref(t_k)
+    >>> u, state = step(state, jnp.concatenate([theta, r, dr]))   # u (6,) [A]
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+
+from jaxmpc import cable_robot, linalg, mpc
+
+N = cable_robot.N_CABLES
+# Layout of the flat controller state (float vector):
+#   [0:3] pose estimate position [m], [3:7] quaternion, [7:13] last encoder
+#   angles [rad], [13:19] last current u [A], [19:25] predicted theta [rad].
+STATE_SIZE = 25
+
+
+def position_step_fn(p: cable_robot.CableRobotParams, Hp, Ts: float | None = None,
+                     fk_iterations: int = 3, impl: str = "array") -> Callable:
+    """The pure step `f(state (25,), inputs (18,)) -> (u (6,) [A], state (25,))`.
+
+    inputs = [theta (6,) measured angles [rad], r (6,) = theta_ref(t_{k+1})
+    [rad], dr (6,) = theta_ref(t_{k+1}) - theta_ref(t_k) [rad]].
+    `p` is the controller's model; Hp its horizon (data, may be real);
+    Ts the period [s] (default 1 / p.servo_rate_hz). impl: "array" (the jnp
+    array FK and model terms: fewest XLA ops, the lowest latency for ONE robot)
+    or "unrolled" (the scalar kernels: fastest batched, slower alone).
+    """
+    if impl == "array":
+        fk, terms = cable_robot._forward_kinematics_reference, cable_robot._terms_reference
+    elif impl == "unrolled":
+        fk, terms = cable_robot.forward_kinematics, cable_robot.terms
+    else:
+        raise ValueError(f"impl: got {impl!r}; expected 'array' or 'unrolled'")
+    Ts = float(1.0 / p.servo_rate_hz) if Ts is None else float(Ts)
+    K_tau = p.torque_constant * jnp.ones(N, jnp.result_type(p.mass))
+    K = jnp.diag(K_tau)
+
+    def step(state, inputs):
+        pos, quat, last, u_prev, y_pred = (state[0:3], state[3:7], state[7:13], state[13:19],
+                                           state[19:25])
+        theta, r, dr = inputs[0:6], inputs[6:12], inputs[12:18]
+        theta_dot = (theta - last) / Ts
+        pos, quat, _ = fk(p, theta, pos, quat, fk_iterations)
+        M, h = terms(p, pos, quat, theta_dot)
+        d = theta - y_pred
+        u = mpc.position_control(M, h, K, theta, theta_dot, r, dr, d, Hp, Ts)
+        u = jnp.clip(u, -p.current_limit, p.current_limit)
+        # the model's one-step prediction, for next step's d (paper-notes 6a)
+        a = linalg.cho_solve(M, K_tau * u - h)
+        y_next = theta + theta_dot * Ts + 0.5 * a * Ts**2
+        return u, jnp.concatenate([pos, quat, theta, u, y_next])
+
+    return step
+
+
+def initial_state(p: cable_robot.CableRobotParams, start, quat=(1.0, 0.0, 0.0, 0.0),
+                  u_hold=None) -> jax.Array:
+    """The flat state (25,) at rest at a pose: theta from the IK, u = the
+    holding current (default: the model's static one), prediction = theta."""
+    dtype = jnp.result_type(p.mass)
+    start, quat = jnp.asarray(start, dtype), jnp.asarray(quat, dtype)
+    theta = cable_robot.inverse_kinematics(p, start, quat)
+    if u_hold is None:
+        u_hold = cable_robot.bias(p, start, quat, jnp.zeros(N, dtype)) / p.torque_constant
+    u_hold = jnp.broadcast_to(jnp.asarray(u_hold, dtype), (N,))
+    return jnp.concatenate([start, quat, theta, u_hold, theta])
+
+
+def compiled_position_step(p: cable_robot.CableRobotParams, Hp, start, Ts: float | None = None,
+                           fk_iterations: int = 3, device=None, impl: str = "array"):
+    """AOT-compiles `position_step_fn` for one robot; returns (step, state0).
+
+    `step(state, inputs)` is a `jax.stages.Compiled`: no tracing, no jit cache
+    lookup per call. Pass `device` (e.g. `jax.devices("cpu")[0]`) to pin it;
+    for the lowest latency run the process on one core with
+    XLA_FLAGS="--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1".
+    """
+    state0 = initial_state(p, start)
+    inputs0 = jnp.zeros(3 * N, state0.dtype)
+    if device is not None:
+        state0, inputs0 = jax.device_put((state0, inputs0), device)
+    hp = jnp.asarray(Hp, state0.dtype)
+    fn = position_step_fn(p, hp, Ts, fk_iterations, impl)
+    return jax.jit(fn).lower(state0, inputs0).compile(), state0
