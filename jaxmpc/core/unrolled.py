@@ -15,7 +15,6 @@ float32 and float64 and is differentiable.
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 
 
@@ -69,19 +68,36 @@ def quat_mul(a, b):
 
 
 def quat_exp(phi):
-    """Unit quaternion of a rotation vector phi [rad], NaN-free at 0 (Taylor
-    branch below |phi|^2 = 1e-8, as `jaxmpc.cable_robot.quat_exp`)."""
-    a2 = dot(phi, phi)
-    small = a2 < 1e-8
-    a = jnp.sqrt(jnp.where(small, 1.0, a2))
-    half_sinc = jnp.where(small, 0.5 - a2 / 48.0, jnp.sin(a / 2) / a)
-    cos_half = jnp.where(small, 1.0 - a2 / 8.0, jnp.cos(a / 2))
-    return (cos_half,) + tuple(half_sinc * x for x in phi)
+    """Unit quaternion of a rotation vector phi [rad], without trigonometry.
+
+    exp(phi) = exp(phi / 8)^8: the eighth angle's quaternion by its Taylor
+    series to t^8 (t = |phi| / 16, its half angle), then three quaternion
+    squarings. Error against the exact form (float64): round-off (<= 2e-15)
+    for |phi| <= 2 rad, 3e-14 at 3 rad; the kernels rotate by h |omega| per
+    substep (about 1e-3 rad) or by a Newton step. Smooth and NaN-free at 0.
+    Why: XLA:CPU evaluated sin and cos per element, and the exact form cost
+    more than the rest of a plant evaluation.
+    """
+    t2 = dot(phi, phi) * (1.0 / 256.0)
+    c = 1.0 + t2 * (-1.0 / 2 + t2 * (1.0 / 24 + t2 * (-1.0 / 720 + t2 * (1.0 / 40320))))
+    # sin(t) / |phi / 8| * (phi / 8) = (1 / 16) (sin(t) / t) phi
+    s = (1.0 / 16.0) * (1.0 + t2 * (-1.0 / 6 + t2 * (1.0 / 120 + t2 * (-1.0 / 5040
+                                                                      + t2 * (1.0 / 362880)))))
+    q = (c,) + tuple(s * x for x in phi)
+    for _ in range(3):
+        w, v = q[0], q[1:]
+        q = (w * w - dot(v, v),) + tuple(2.0 * w * x for x in v)
+    return q
 
 
 def quat_normalize(q):
-    s = 1.0 / jnp.sqrt(dot(q, q))
-    return tuple(x * s for x in q)
+    """q / |q|. One division per component, on purpose: XLA:CPU materialises
+    a multi-use division, so the (cheap) chain that produced q is not re-fused
+    into every consumer of the result (a multiplication by 1 / |q| was 3x
+    slower per plant evaluation; `optimization_barrier` does not survive to
+    the fusion pass on the CPU)."""
+    n = jnp.sqrt(dot(q, q))
+    return tuple(x / n for x in q)
 
 
 def rotation(q):
@@ -141,12 +157,6 @@ def cho_solve(L, b):
             s = s - L[k][i] * x[k]
         x[i] = s / L[i][i]
     return tuple(x)
-
-
-def barrier(tree):
-    """Materialises the values of `tree` (`lax.optimization_barrier`): XLA
-    neither fuses across it nor recomputes what lies before it."""
-    return jax.lax.optimization_barrier(tree)
 
 
 def gram(rows):

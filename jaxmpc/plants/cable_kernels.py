@@ -8,8 +8,8 @@ evaluation whole. The public functions of `jaxmpc.cable_robot` (step,
 joints, forward_kinematics, terms, cable_tensions, joint_accelerations) call
 these; nothing else should need to.
 
-Closed forms used instead of `jax.jvp` (derivation in the README's design
-section): along the pose's own motion (twist [v, w], no acceleration), with
+Closed forms used instead of `jax.jvp` (derivation in docs/issue13.md):
+along the pose's own motion (twist [v, w], no acceleration), with
 cable vector c_i = p + R a'_i - b_i, R a'_i = ra_i and rr_i = r_i rho_i,
   cdot_i = v + w x ra_i,   rhodot_i = c_i . cdot_i / rho_i,
   thetadot_i = K_i xdot = rhodot_i / r_i,
@@ -35,8 +35,8 @@ N = 6
 RK4, SEMI_IMPLICIT_EULER = 0, 1
 """Values of the static `integrator` option (see `step`)."""
 
-# Unroll up to this many substeps; beyond it a `lax.scan` over substeps keeps
-# compile time flat (only the reference runs of the accuracy study go there).
+# Substeps are unrolled up to this count (the RK4 stages always run in a scan);
+# beyond it a `lax.scan` over substeps keeps compile time flat.
 MAX_UNROLLED_SUBSTEPS = 4
 
 
@@ -146,7 +146,10 @@ def _rkmk4(p, position, quat, v, w, torque, h, gyroscopic):
 
     def f(y):
         c, phi, vv, ww = y
-        R = rotation(quat_mul(quat_exp(phi), quat))
+        # Normalised (a no-op up to round-off) for its divisions: they make XLA
+        # store q, instead of re-fusing exp and the product into each of the
+        # ~80 fusions that read R (measured 3x slower per evaluation).
+        R = rotation(quat_normalize(quat_mul(quat_exp(phi), quat)))
         xdd = accelerations(p, c, R, vv, ww, torque, gyroscopic)[0]
         return (vv, _dexp_inv(phi, ww), xdd[:3], xdd[3:])
 
