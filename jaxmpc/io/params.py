@@ -36,6 +36,8 @@ PENDULUM_FIELDS: dict[str, tuple[str, Number]] = {
     "motor.encoder_counts_per_rev": ("encoder_counts_per_rev",
                                      Number(1.0, 2.0**32, integer=True, unit="counts/rev")),
     "simulation.substeps": ("substeps", Number(1, 1000, integer=True, default=2)),
+    # 0 = RK4 (default), 1 = semi-implicit Euler (benchmarks/integrator_accuracy.py).
+    "simulation.integrator": ("integrator", Number(0, 1, integer=True, default=0)),
 }
 PENDULUM_EXPERIMENT_FIELDS: dict[str, tuple[str, Number]] = {
     "experiment.horizon_velocity": ("horizon_velocity", Number(1, 10_000, integer=True)),
@@ -93,7 +95,7 @@ def _pendulum(tree: dict, source: str) -> tuple[PendulumParams, PendulumExperime
         raise SpecError(source, "link.inertia_pivot", f"{p['inertia_pivot']:g}",
                         f"at least mass * com_distance^2 = {p['mass'] * p['com_distance']**2:g} "
                         "kg m^2 (parallel-axis theorem)")
-    return (from_values(PendulumParams, p, ("substeps",)),
+    return (from_values(PendulumParams, p, ("substeps", "integrator")),
             from_values(PendulumExperiment, e))
 
 
