@@ -452,7 +452,7 @@ def front_data(spec: CompareSpec, sc: Screen, n_nominal: int, kind: str, cfg: ro
     picks = [int(np.argmin(o)) if np.isfinite(np.min(o)) else -1 for o in obj]
     fi = np.nonzero(feas)[0]
     nd = fi[nondominated(du[fi], err[fi])] if fi.size else np.zeros(0, int)
-    return dict(err=err, du=du, rho=rho, feasible=feas, picks=picks,
+    return dict(err=err, du=du, rho=rho, feasible=feas, picks=picks, slice=sl,
                 pick_objective=[float(obj[i, p]) if p >= 0 else math.inf
                                 for i, p in enumerate(picks)], nondominated=nd)
 
@@ -554,6 +554,8 @@ def run(spec_path, out_dir=None, *, force: bool = False, verbose: bool = True) -
                    duration=spec.compare["duration"], intervals=intervals, verdict=verdict,
                    feasible={k: {f: int(np.sum(fronts[k][f]["feasible"])) for f in spec.families}
                              for k in kinds},
+                   infeasible_because={k: {f: _reasons(spec, screens[f], fronts[k][f])
+                                           for f in spec.families} for k in kinds},
                    candidates={f: len(screens[f].params) for f in spec.families},
                    wall_s={f: screens[f].wall_s for f in spec.families},
                    compile_s={f: screens[f].compile_s for f in spec.families},
@@ -562,10 +564,23 @@ def run(spec_path, out_dir=None, *, force: bool = False, verbose: bool = True) -
     summary_path.write_text(json.dumps(summary, indent=1, default=float))
     if verbose:
         print(table)
+        for k in kinds:
+            print(f"{k}: infeasible because (counts) {summary['infeasible_because'][k]}")
         print("\n".join(verdict))
         print(f"wrote {png}, {out / 'fronts.csv'}, {out / 'weighted.csv'}; "
               f"{summary['total_s']:.0f} s")
     return summary
+
+
+def _reasons(spec, sc: Screen, fd: dict) -> dict:
+    """How many candidates fail each constraint on the front's variants (a candidate
+    may fail several)."""
+    sl, c = fd["slice"], spec.constraints
+    return dict(rho=int(np.sum(~(fd["rho"] <= c.rho_max))),
+                tension=int(np.sum(np.min(sc.min_tension[:, sl], 1) < c.tension_floor)),
+                diverged=int(np.sum(np.any(sc.diverged[:, sl], 1))),
+                unsettled=int(np.sum(~np.all(sc.settled[:, sl], 1))),
+                feasible=int(np.sum(fd["feasible"])), of=len(sc.params))
 
 
 def _params_str(p: dict) -> str:
@@ -607,14 +622,21 @@ def _write_tables(out: Path, spec, screens, fronts, kinds) -> str:
             w.writerows(rr)
     with open(out / "candidates.csv", "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["family", "group", "params"] + [f"{k}_{m}" for k in kinds
-                                                    for m in ("rms_du_A", "rms_error", "feasible")])
+        metrics = ("rms_du_A", "rms_error", "feasible", "rho", "min_tension_N", "diverged",
+                   "settled")
+        w.writerow(["family", "group", "params", "at_edge"] + [f"{k}_{m}" for k in kinds
+                                                               for m in metrics])
         for f in spec.families:
             sc = screens[f]
             for i in range(len(sc.params)):
-                w.writerow([f, sc.group[i], _params_str(sc.params[i])] + sum(
-                    [[fronts[k][f]["du"][i], fronts[k][f]["err"][i], bool(fronts[k][f]["feasible"][i])]
-                     for k in kinds], []))
+                cells = []
+                for k in kinds:
+                    sl = fronts[k][f]["slice"]
+                    fd = fronts[k][f]
+                    cells += [fd["du"][i], fd["err"][i], bool(fd["feasible"][i]), fd["rho"][i],
+                              float(np.min(sc.min_tension[i, sl])),
+                              bool(np.any(sc.diverged[i, sl])), bool(np.all(sc.settled[i, sl]))]
+                w.writerow([f, sc.group[i], _params_str(sc.params[i]), sc.edges[i]] + cells)
     lines = [f"| front | family | group | params | RMS du [A] | RMS error | combined front | "
              f"weights | edge |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
