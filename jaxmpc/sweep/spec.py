@@ -205,9 +205,16 @@ def describe_gains(spec: SweepSpec) -> str:
             file = spec.pid.metadata.get("gains_file")
             parts.append("PID: " + (Path(file).name if file else "inline gains from the spec"))
     if "mpc" in spec.controllers:
-        mpc = spec.mpc.mpc if spec.mpc is not None else {}
-        parts.append("MPC: " + (", ".join(f"{k}={v}" for k, v in mpc.items()) or
-                                "the paper's H_p, lambda = 0"))
+        mpc = dict(spec.mpc.mpc) if spec.mpc is not None else {}
+        swept = "Hp" in spec.grid or "Hp" in spec.random
+        if swept:
+            mpc.pop("Hp", None)
+            mpc.pop("Hp_real", None)
+        text = ", ".join(f"{k}={v}" for k, v in mpc.items())
+        file = spec.mpc.metadata.get("gains_file") if spec.mpc is not None else None
+        parts.append("MPC: " + ("H_p swept" if swept else "") + (", " if swept and text else "")
+                     + (text or ("" if swept else "the paper's H_p, lambda = 0"))
+                     + (f" ({Path(file).name})" if file else ""))
     return "; ".join(parts)
 
 
