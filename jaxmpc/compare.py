@@ -89,7 +89,6 @@ import hashlib
 import json
 import math
 import time
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -102,6 +101,8 @@ from jaxmpc import variants as V
 from jaxmpc.core.pytree import cast
 from jaxmpc.io import fields as F
 from jaxmpc.io.schema import Choice, Flag, ListOf, Number, SpecError, Table
+from jaxmpc.io.toml import parse_toml
+from jaxmpc.sweep.spec import plant_of
 from jaxmpc.tuning import constraints as cons
 from jaxmpc.tuning import search as S
 from jaxmpc.tuning.evaluate import variants_from_spec
@@ -183,43 +184,11 @@ def _fail(source, where, got, expected):
 
 
 def _family(source, name, table, controller) -> dict:
-    from jaxmpc.tuning.search_run import _did_you_mean, _parse_range
+    from jaxmpc.tuning.search_run import parse_family
 
-    allowed = S.PID_PARAMS if controller == "pid" else S.MPC_PARAMS
-    static_allowed = S.PID_STATIC if controller == "pid" else S.MPC_STATIC
-    space, fixed, static = {}, {}, {}
-    for k, v in table.items():
-        if k == "static":
-            if not isinstance(v, dict):
-                _fail(source, f"{name}.static", v, "a table of choices")
-            for sk, sv in v.items():
-                if sk not in static_allowed:
-                    _fail(source, f"{name}.static.{sk}", sk, f"one of {static_allowed}"
-                          + _did_you_mean(sk, static_allowed))
-                if not isinstance(sv, list) or not sv:
-                    _fail(source, f"{name}.static.{sk}", sv, "a non-empty list of choices")
-                static[sk] = sv
-        elif k == "fixed":
-            if not isinstance(v, dict):
-                _fail(source, f"{name}.fixed", v, "a table {name = value}")
-            for fk, fv in v.items():
-                if fk not in allowed:
-                    _fail(source, f"{name}.fixed.{fk}", fk, f"one of {allowed}"
-                          + _did_you_mean(fk, allowed))
-                fixed[fk] = float(Number().check(fv, f"{name}.fixed.{fk}", source))
-        else:
-            if k not in allowed:
-                _fail(source, f"{name}.{k}", k, f"a parameter from {allowed}, 'static' or "
-                      f"'fixed'" + _did_you_mean(k, set(allowed) | {"static", "fixed"}))
-            try:
-                space[k] = _parse_range(source, k, v)
-            except ValueError as e:  # its messages say "search.<k>"
-                raise SpecError(source, f"{name}.{k}", repr(v),
-                                str(e).split("expected ")[-1]) from None
-    if not space:
-        _fail(source, name, table, f"at least one range of {allowed}")
-    groups = S.expand_groups(static) if static else ()
-    return dict(space=space, static=static, groups=groups, fixed=fixed)
+    family = parse_family(source, name, table, controller)
+    static = family["static"]
+    return dict(family, groups=S.expand_groups(static) if static else ())
 
 
 def load_spec(path) -> CompareSpec:
@@ -228,12 +197,8 @@ def load_spec(path) -> CompareSpec:
     path = Path(path)
     source = path.name
     text = path.read_text()
-    try:
-        tree = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"{source}: not valid TOML: {e}") from None
-    plant = tree.get("compare", {}).get("plant") if isinstance(tree.get("compare"), dict) else None
-    plant = F.PLANT.check(plant, "compare.plant", source)
+    tree = parse_toml(text, source)
+    plant = plant_of(tree, source, "compare")
     v = schema(plant).check(tree, "", source)
     comp = v["compare"]
     if v["reference"] is not None and plant != "pendulum":
@@ -637,8 +602,8 @@ def _write_tables(out: Path, spec, screens, fronts, kinds) -> str:
                               float(np.min(sc.min_tension[i, sl])),
                               bool(np.any(sc.diverged[i, sl])), bool(np.all(sc.settled[i, sl]))]
                 w.writerow([f, sc.group[i], _params_str(sc.params[i]), sc.edges[i]] + cells)
-    lines = [f"| front | family | group | params | RMS du [A] | RMS error | combined front | "
-             f"weights | edge |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| front | family | group | params | RMS du [A] | RMS error | combined front | "
+             "weights | edge |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['front']} | {r['family']} | {r['group']} | {r['params']} | "
                      f"{r['rms_du_A']:.4g} | {r['rms_error']:.4g} | "

@@ -57,442 +57,39 @@ Example:
 
 from __future__ import annotations
 
-import dataclasses
-import functools
-import itertools
 import math
 import time
-from dataclasses import dataclass, field
-from typing import Any, NamedTuple, Sequence
+from typing import NamedTuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from jaxmpc import pid, rollout as ro
-from jaxmpc.rollout import LoopConfig, Scenario
-from jaxmpc.tuning import constraints as cons
-from jaxmpc.tuning.objective import aggregate, variant_loss
-from jaxmpc.tuning.settings import LossWeights, Objective
-
-PID_PARAMS = ("kp", "ki", "kd", "tau_f", "kb")
-MPC_PARAMS = ("hp", "lam")
-PID_STATIC = ("derivative", "anti_windup")
-MPC_STATIC = ("reference", "disturbance", "Hc")
-
-
-@dataclass(frozen=True)
-class Range:
-    """A search range [lo, hi]; `log` scale (default) or linear; `integer`
-    rounds the screened values (H_p under laws that mask the horizon)."""
-
-    lo: float
-    hi: float
-    log: bool = True
-    integer: bool = False
-
-    def __post_init__(self):
-        if not (math.isfinite(self.lo) and math.isfinite(self.hi) and self.lo < self.hi):
-            raise ValueError(f"range: got [{self.lo}, {self.hi}]; expected finite lo < hi")
-        if self.log and self.lo <= 0:
-            raise ValueError(f"range: got lo = {self.lo}; a log-scale range needs lo > 0")
-
-    def from_unit(self, u: np.ndarray) -> np.ndarray:
-        u = np.asarray(u, np.float64)
-        if self.log:
-            v = np.exp(np.log(self.lo) + u * (np.log(self.hi) - np.log(self.lo)))
-        else:
-            v = self.lo + u * (self.hi - self.lo)
-        v = np.clip(v, self.lo, self.hi)
-        return np.round(v) if self.integer else v
-
-    def at_edge(self, v: float, rel: float = 0.02) -> str | None:
-        """'lo' / 'hi' when v lies within `rel` of the range (in its scale) of an edge."""
-        if self.log:
-            x = (math.log(max(v, 1e-300)) - math.log(self.lo)) / (math.log(self.hi) - math.log(self.lo))
-        else:
-            x = (v - self.lo) / (self.hi - self.lo)
-        if x <= rel:
-            return "lo"
-        if x >= 1 - rel:
-            return "hi"
-        return None
-
-    def shrink(self, centre: float, factor: float) -> "Range":
-        """A box `factor` times as wide around centre, clipped to this range."""
-        if self.log:
-            half = 0.5 * factor * (math.log(self.hi) - math.log(self.lo))
-            c = math.log(min(max(centre, self.lo), self.hi))
-            lo, hi = math.exp(max(c - half, math.log(self.lo))), math.exp(min(c + half, math.log(self.hi)))
-        else:
-            half = 0.5 * factor * (self.hi - self.lo)
-            lo, hi = max(centre - half, self.lo), min(centre + half, self.hi)
-        if self.integer:
-            lo, hi = math.floor(lo), math.ceil(hi)
-            if hi <= lo:
-                hi = lo + 1
-        return Range(lo, hi, self.log, self.integer)
-
-
-@dataclass(frozen=True)
-class Budget:
-    """Search effort (equal for the controllers being compared).
-
-    Attributes:
-      n_screen: Sobol candidates per static group (rounded up to a power of 2).
-      top_k: refinement starts per refined group (the best feasible screened
-        points).
-      refine_groups: how many groups (ranked by their best feasible screened
-        objective) are refined.
-      steps: gradient steps per refinement.
-      learning_rate, clip_norm, schedule: the optimiser's (Adam on log-gains).
-      local_screen: candidates of the local (shrunk-box) re-screening used for
-        parameters without a gradient (0 = none); `local_factor` the box's
-        width relative to the full range.
-      rho_check: "all" (rho of every screened candidate) or an integer: rho
-        only for that many best candidates by loss.
-    """
-
-    n_screen: int = 1024
-    top_k: int = 4
-    refine_groups: int = 2
-    steps: int = 30
-    learning_rate: float = 0.1
-    clip_norm: float = 1.0
-    schedule: str = "cosine"
-    local_screen: int = 256
-    local_factor: float = 0.15
-    rho_check: Any = "all"
-
-    def describe(self) -> dict:
-        return dataclasses.asdict(self)
-
-
-@dataclass(frozen=True)
-class Problem:
-    """One tuning problem.
-
-    Attributes:
-      cfg: the base LoopConfig (plant, task, controller, duration, quantize);
-        each group overrides some of its static fields.
-      batch: the tuning variants (a batched Scenario, `jaxmpc.tuning.make_variants`),
-        in the dtype of the search.
-      space: parameter name -> Range (PID: kp ki kd tau_f kb; MPC: hp lam).
-      groups: static groups, each a dict of LoopConfig overrides
-        (e.g. {"derivative": "error"}); () = the base cfg only.
-      loss: LossWeights (the paper's criterion: sse).
-      objective: Objective over the variants.
-      constraints: jaxmpc.constraints.Constraints.
-      fixed: parameter values that are not searched (e.g. {"kb": 0.0}).
-    """
-
-    cfg: LoopConfig
-    batch: Scenario
-    space: dict
-    groups: tuple = ()
-    loss: LossWeights = LossWeights()
-    objective: Objective = Objective()
-    constraints: cons.Constraints = cons.Constraints()
-    fixed: dict = field(default_factory=dict)
-
-    def __hash__(self):  # identity: a Problem holds arrays
-        return id(self)
-
-    def group_cfg(self, group: dict) -> LoopConfig:
-        g = dict(group)
-        return self.cfg.replace(traces=False, **g)
-
-    def all_groups(self) -> tuple:
-        return tuple(self.groups) or ({},)
-
-    @property
-    def n_variants(self) -> int:
-        return int(jax.tree_util.tree_leaves(self.batch)[0].shape[0])
-
-
-def group_name(group: dict) -> str:
-    if not group:
-        return "base"
-    return ",".join(f"{k}={v}" for k, v in sorted(group.items(), key=lambda kv: kv[0]))
-
-
-def expand_groups(static: dict) -> tuple:
-    """All combinations of static choices {name: [values]}, as dicts (MPC:
-    "preview" needs the closed forms, so combinations of preview with H_c set
-    are dropped; H_c "none"/None is the closed form)."""
-    names = sorted(static)
-    out = []
-    for combo in itertools.product(*(static[n] for n in names)):
-        g = {n: (None if (n == "Hc" and v in ("none", None, 0)) else v) for n, v in zip(names, combo)}
-        if g.get("reference") == "preview" and g.get("Hc") is not None:
-            continue
-        out.append(g)
-    return tuple(out)
-
-
-def active_params(problem: Problem, group: dict) -> tuple[str, ...]:
-    """The searched parameters that matter in this group (kb only with
-    back-calculation; lam only with the general solver, H_c set)."""
-    cfg = problem.group_cfg(group)
-    names = []
-    for n in problem.space:
-        if n == "kb" and cfg.anti_windup != "back_calculation":
-            continue
-        if n == "lam" and cfg.Hc is None:
-            continue
-        names.append(n)
-    return tuple(names)
-
-
-def hp_is_integer(cfg: LoopConfig) -> bool:
-    """H_p is a mask (integer) under the preview and the general laws; a real
-    number in the closed-form linear laws (P1, P2, P3 or 1 + 2 H_p)."""
-    return cfg.controller == "mpc" and (cfg.reference == "preview" or cfg.Hc is not None)
-
-
-# ------------------------------------------------------------------ candidates
-
-
-def sobol(space: dict, names: Sequence[str], n: int, seed: int, integer_hp: bool = False) -> dict:
-    """n (a power of 2, rounded up) scrambled Sobol points over `names` of `space`:
-    {name: (n,) float64}."""
-    from scipy.stats import qmc
-
-    m = max(0, math.ceil(math.log2(max(n, 1))))
-    names = list(names)
-    if not names:
-        return {}
-    u = qmc.Sobol(len(names), scramble=True, seed=seed).random_base2(m)
-    out = {}
-    for i, name in enumerate(names):
-        r = space[name]
-        if name == "hp" and integer_hp and not r.integer:
-            r = Range(r.lo, r.hi, r.log, True)
-        out[name] = r.from_unit(u[:, i])
-    return out
-
-
-def _dedupe(cands: dict) -> dict:
-    """Drops repeated candidates (integer H_p grids collapse)."""
-    names = sorted(cands)
-    if not names:
-        return cands
-    arr = np.stack([cands[n] for n in names], 1)
-    _, idx = np.unique(arr, axis=0, return_index=True)
-    idx = np.sort(idx)
-    return {n: cands[n][idx] for n in names}
-
-
-def _apply(cfg: LoopConfig, sc: Scenario, params: dict, fixed: dict) -> Scenario:
-    """sc with the candidate's parameters (scalars, shared by the joints)."""
-    n = cfg.n_joints
-    dtype = sc.model.mass.dtype
-    vals = {**fixed, **params}
-    g = sc.pid
-    gains = {}
-    for name in pid.PIDGains._fields:
-        base = jnp.broadcast_to(jnp.asarray(getattr(g, name), dtype), (n,))
-        gains[name] = jnp.broadcast_to(jnp.asarray(vals[name], dtype), (n,)) if name in vals else base
-    mp = sc.mpc
-    if "hp" in vals:
-        mp = mp._replace(Hp=jnp.asarray(vals["hp"], mp.Hp.dtype))
-    if "lam" in vals:
-        mp = mp._replace(lam=jnp.asarray(vals["lam"], dtype) * jnp.eye(n, dtype=dtype))
-    return sc._replace(pid=pid.PIDGains(**gains), mpc=mp)
-
-
-class ScreenResult(NamedTuple):
-    """What `screen` returns for K candidates and N variants (numpy).
-
-    Attributes:
-      params: {name: (K,)} the candidates.
-      objective: (K,) the objective over the variants (aggregate).
-      loss, sse, min_tension: (K, N); diverged: (K, N) bool.
-      rho: (K,) worst spectral radius over variants (nan where not computed).
-      feasible: (K,) bool (rho not computed counts as infeasible).
-      wall_s, compile_s: run and compile time of the screening call [s].
-    """
-
-    params: dict
-    objective: np.ndarray
-    loss: np.ndarray
-    sse: np.ndarray
-    min_tension: np.ndarray
-    diverged: np.ndarray
-    rho: np.ndarray
-    feasible: np.ndarray
-    wall_s: float
-    compile_s: float
-
-
-@functools.lru_cache(maxsize=64)
-def _screen_fn(cfg: LoopConfig, weights: LossWeights, objective: Objective,
-               names: tuple, fixed_items: tuple):
-    fixed = dict(fixed_items)
-
-    def one(params, sc):
-        loss, div, m = variant_loss(cfg, _apply(cfg, sc, params, fixed), weights)
-        return dict(loss=loss, sse=m.sse, min_tension=m.min_tension, diverged=div)
-
-    def per_candidate(params, batch):
-        out = jax.vmap(lambda sc: one(params, sc))(batch)
-        out["objective"] = aggregate(out["loss"], objective)
-        return out
-
-    return jax.jit(jax.vmap(per_candidate, in_axes=(0, None)))
-
-
-@functools.lru_cache(maxsize=64)
-def _rho_fn(cfg: LoopConfig, names: tuple, fixed_items: tuple):
-    fixed = dict(fixed_items)
-
-    def per_candidate(params, batch):
-        rho = jax.vmap(lambda sc: cons.rho_of(cfg, _apply(cfg, sc, params, fixed)))(batch)
-        return jnp.max(rho)
-
-    return jax.jit(jax.vmap(per_candidate, in_axes=(0, None)))
-
-
-def _timed(fn, *args):
-    t0 = time.perf_counter()
-    compiled = fn.lower(*args).compile()
-    t1 = time.perf_counter()
-    out = jax.block_until_ready(compiled(*args))
-    return out, time.perf_counter() - t1, t1 - t0
-
-
-def _as_arrays(params: dict, dtype) -> dict:
-    return {k: jnp.asarray(np.asarray(v, np.float64), dtype) for k, v in sorted(params.items())}
-
-
-def screen(problem: Problem, group: dict, candidates: dict, *, rho: bool | int = False
-           ) -> ScreenResult:
-    """Evaluates K candidates {name: (K,)} of one static group on every
-    tuning variant in one compiled call: jit(vmap over candidates of vmap over
-    variants of rollout). With rho=True also the spectral radius of every
-    candidate (`screen_rho`); rho=int: only for that many best by objective.
-    Candidates are shared by all joints."""
-    cfg = problem.group_cfg(group).replace(checkpoint=False)
-    dtype = problem.batch.model.mass.dtype
-    params = _as_arrays(candidates, dtype)
-    fixed = tuple(sorted((k, float(v)) for k, v in problem.fixed.items() if k not in params))
-    fn = _screen_fn(cfg, problem.loss, problem.objective, tuple(params), fixed)
-    out, wall, comp = _timed(fn, params, problem.batch)
-    out = {k: np.asarray(v) for k, v in out.items()}
-    K = out["objective"].shape[0]
-    rho_v = np.full(K, np.nan)
-    if rho:
-        order = np.argsort(out["objective"], kind="stable")
-        pick = order if rho is True else order[:int(rho)]
-        sub = {k: np.asarray(v)[pick] for k, v in candidates.items()}
-        r, w2, c2 = screen_rho(problem, group, sub, timed=True)
-        rho_v[pick] = r
-        wall += w2
-        comp += c2
-    c = problem.constraints
-    worst_t = np.min(out["min_tension"], axis=1)
-    div = np.any(out["diverged"], axis=1)
-    feas = cons.feasible(c, np.where(np.isnan(rho_v), np.inf, rho_v), worst_t, div)
-    return ScreenResult({k: np.asarray(v, np.float64) for k, v in candidates.items()},
-                        out["objective"].astype(np.float64), out["loss"], out["sse"],
-                        out["min_tension"], out["diverged"], rho_v, feas, wall, comp)
-
-
-def screen_rho(problem: Problem, group: dict, candidates: dict, *, timed: bool = False):
-    """(K,) worst spectral radius over the tuning variants of each candidate at
-    its operating point (one compiled call; inf for a non-finite Jacobian)."""
-    cfg = problem.group_cfg(group).replace(quantize=False, checkpoint=False)
-    dtype = problem.batch.model.mass.dtype
-    params = _as_arrays(candidates, dtype)
-    if not params:
-        params = {}
-    fixed = tuple(sorted((k, float(v)) for k, v in problem.fixed.items() if k not in params))
-    fn = _rho_fn(cfg, tuple(params), fixed)
-    out, wall, comp = _timed(fn, params, problem.batch)
-    rho = np.asarray(out, np.float64)
-    return (rho, wall, comp) if timed else rho
-
-
-# ------------------------------------------------------------------ checks
-
-
-class Check(NamedTuple):
-    """The final check of one controller on the tuning variants.
-
-    Attributes:
-      objective: the objective; losses, sse, min_tension (N,); diverged (N,).
-      rho: worst spectral radius over the variants; feasible: every constraint.
-      end_speed: max |true joint speed| over the last `tail` s of the window
-        [rad/s] (position tasks; for velocity tasks the speed error).
-      end_error: max |tracking error| over the last `tail` s.
-      settled: the plant has stopped moving (position: end_speed below
-        `speed_tol`) and the error sits in the settling band at the end of the
-        window: a loss window that ends while the plant still moves is a bug.
-    """
-
-    objective: float
-    losses: np.ndarray
-    sse: np.ndarray
-    min_tension: np.ndarray
-    diverged: np.ndarray
-    rho: float
-    feasible: bool
-    end_speed: float
-    end_error: float
-    settled: bool
-
-
-END_TAIL = 0.2  # s: the end of the window inspected by `check`
-END_SPEED_TOL = 0.5  # rad/s: "stopped", about 1.3 velocity quanta of the robot's encoder
-
-
-@functools.lru_cache(maxsize=64)
-def _check_fn(cfg: LoopConfig, weights: LossWeights, fixed_items: tuple):
-    fixed = dict(fixed_items)
-    tail = int(round(END_TAIL / cfg.Ts))
-
-    def one(pv, sc):
-        sc = _apply(cfg, sc, pv, fixed)
-        loss, div, m = variant_loss(cfg, sc, weights)
-        tr = m.traces
-        err = jnp.max(jnp.abs(tr.y[-tail:] - tr.ref[-tail:]))
-        # The true joint speed at the end (finite differences of the true angle) for
-        # position tasks; the speed error for velocity tasks.
-        speed = (jnp.max(jnp.abs(jnp.diff(tr.y[-tail:], axis=0))) / cfg.Ts
-                 if cfg.task == "position" else err)
-        return dict(loss=loss, sse=m.sse, min_tension=m.min_tension, diverged=div,
-                    end_error=err, end_speed=speed)
-
-    return jax.jit(lambda pv, batch: jax.vmap(lambda sc: one(pv, sc))(batch))
-
-
-def check(problem: Problem, group: dict, params: dict) -> Check:
-    """Re-evaluates one controller (params: scalars or (n,) arrays) on every
-    tuning variant with traces: objective, constraints, and whether the loss
-    window ends after the plant has settled."""
-    cfg = problem.group_cfg(group).replace(checkpoint=False).replace(traces=True)
-    dtype = problem.batch.model.mass.dtype
-    n = cfg.n_joints
-    fixed = tuple(sorted((k, float(v)) for k, v in problem.fixed.items() if k not in params))
-    # Every parameter as (n,): one compiled check per group, whatever the shapes.
-    pv = {k: jnp.broadcast_to(jnp.asarray(np.asarray(v, np.float64), dtype), (n,))
-          if k not in ("hp", "lam") else jnp.asarray(float(np.asarray(v).ravel()[0]), dtype)
-          for k, v in sorted(params.items())}
-    out = {k: np.asarray(v) for k, v in _check_fn(cfg, problem.loss, fixed)(
-        pv, problem.batch).items()}
-    rcfg = problem.group_cfg(group).replace(quantize=False, checkpoint=False)
-    rho = float(np.max(_rho_fn(rcfg, tuple(pv), fixed)(
-        jax.tree_util.tree_map(lambda x: x[None], pv), problem.batch)))
-    obj = float(aggregate(jnp.asarray(out["loss"]), problem.objective))
-    c = problem.constraints
-    feas = bool(cons.feasible(c, np.array([rho]), np.array([np.min(out["min_tension"])]),
-                              np.array([np.any(out["diverged"])]))[0])
-    end_speed = float(np.max(out["end_speed"]))
-    end_error = float(np.max(out["end_error"]))
-    settled = end_error <= cfg.band and (cfg.task != "position" or end_speed <= END_SPEED_TOL)
-    return Check(obj, out["loss"], out["sse"], out["min_tension"], out["diverged"], rho, feas,
-                 end_speed, end_error, bool(settled))
-
+from jaxmpc import pid
+from jaxmpc.tuning.problem import (
+    MPC_PARAMS,
+    MPC_STATIC,
+    PID_PARAMS,
+    PID_STATIC,
+    Budget,
+    Problem,
+    Range,
+    active_params,
+    expand_groups,
+    group_name,
+    hp_is_integer,
+)
+from jaxmpc.tuning.screening import (
+    END_SPEED_TOL,
+    END_TAIL,
+    Check,
+    ScreenResult,
+    apply_params,
+    check,
+    dedupe,
+    screen,
+    screen_rho,
+    sobol,
+)
 
 # ------------------------------------------------------------------ search
 
@@ -574,7 +171,7 @@ def _refine_gradient(problem: Problem, group: dict, starts: list[dict], budget: 
         # The closed-form linear laws: a real H_p; the rest stays at the screened point.
         hp_starts = [float(s["hp"]) for s in starts]
         fixed = {k: v for k, v in starts[0].items() if k != "hp"}
-        batch = jax.vmap(lambda sc: _apply(cfg, sc, fixed, problem.fixed))(problem.batch)
+        batch = jax.vmap(lambda sc: apply_params(cfg, sc, fixed, problem.fixed))(problem.batch)
         res = _tune(cfg, batch, tunable=("hp",), loss=problem.loss,
                           objective=problem.objective, optimizer="adam",
                           learning_rate=budget.learning_rate, clip_norm=budget.clip_norm,
@@ -630,7 +227,7 @@ def search(problem: Problem, budget: Budget = Budget(), *, seed: int = 0,
         names = active_params(problem, group)
         cands = sobol(problem.space, names, budget.n_screen, seed + gi, hp_is_integer(cfg))
         if hp_is_integer(cfg):
-            cands = _dedupe(cands)
+            cands = dedupe(cands)
         sr = screen(problem, group, cands, rho=True if budget.rho_check == "all"
                     else int(budget.rho_check))
         K = sr.objective.shape[0]
@@ -693,7 +290,7 @@ def search(problem: Problem, budget: Budget = Budget(), *, seed: int = 0,
             for k in names:
                 if k not in no_grad:
                     loc[k] = np.full(len(next(iter(loc.values()))), c0[k])
-            loc = _dedupe(loc)
+            loc = dedupe(loc)
             lr = screen(problem, group, loc, rho=True)
             rollouts += lr.objective.shape[0] * problem.n_variants
             wall += lr.wall_s
@@ -772,6 +369,29 @@ def search(problem: Problem, budget: Budget = Budget(), *, seed: int = 0,
                         best_nb, bud)
 
 
-__all__ = ["Budget", "Candidate", "Check", "Problem", "Range", "ScreenResult", "SearchResult",
-           "active_params", "check", "expand_groups", "group_name", "hp_is_integer", "screen",
-           "screen_rho", "search", "sobol"]
+__all__ = [
+    "Budget",
+    "Candidate",
+    "Check",
+    "END_SPEED_TOL",
+    "END_TAIL",
+    "MPC_PARAMS",
+    "MPC_STATIC",
+    "PID_PARAMS",
+    "PID_STATIC",
+    "Problem",
+    "Range",
+    "ScreenResult",
+    "SearchResult",
+    "active_params",
+    "apply_params",
+    "check",
+    "dedupe",
+    "expand_groups",
+    "group_name",
+    "hp_is_integer",
+    "screen",
+    "screen_rho",
+    "search",
+    "sobol",
+]

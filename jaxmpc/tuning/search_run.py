@@ -41,12 +41,10 @@ for the loss of a rerun on another platform.
 from __future__ import annotations
 
 import csv
-import hashlib
 import json
 import math
 import platform
 import shutil
-import time
 import tomllib
 from pathlib import Path
 
@@ -57,7 +55,9 @@ import numpy as np
 from jaxmpc import rollout as ro
 from jaxmpc.core.pytree import cast
 from jaxmpc.io.gains import read_gains
-from jaxmpc.io.toml import dump_toml
+from jaxmpc.io.schema import (Choice, Either, Flag, ListOf, Number, SpecError, Table,
+                              did_you_mean, validate)
+from jaxmpc.io.toml import dump_toml, parse_toml
 from jaxmpc.tuning import constraints as cons
 from jaxmpc.tuning import search as S
 from jaxmpc.tuning.evaluate import variants_from_spec
@@ -68,41 +68,89 @@ REPRO_RTOL = 0.05
 """Relative loss tolerance for a rerun on another platform (see the module docstring)."""
 
 SECTIONS = ("search", "budget", "constraints")
-_BUDGET_KEYS = {f for f in S.Budget.__dataclass_fields__} | {"seed"}
-_CONSTRAINT_KEYS = {f for f in cons.Constraints.__dataclass_fields__}
+
+
+BUDGET_SCHEMA = Table({
+    "n_screen": Number(1, 2**22, integer=True, default=1024),
+    "top_k": Number(0, 4096, integer=True, default=4),
+    "refine_groups": Number(0, 4096, integer=True, default=2),
+    "steps": Number(0, 100_000, integer=True, default=30),
+    "learning_rate": Number(0.0, 100.0, lo_open=True, default=0.1),
+    "clip_norm": Number(0.0, None, default=1.0),
+    "schedule": Choice(("cosine", "constant"), default="cosine"),
+    "local_screen": Number(0, 2**22, integer=True, default=256),
+    "local_factor": Number(0.0, 1.0, lo_open=True, default=0.15),
+    "rho_check": Either((Choice(("all",)), Number(1, 2**22, integer=True)), default="all"),
+    "seed": Number(0, 2**31 - 1, integer=True, default=0),
+}, default={})
+"""The [budget] table (`problem.Budget`'s fields, and the Sobol seed)."""
+
+CONSTRAINTS_SCHEMA = Table({
+    "rho_margin": Number(0.0, 1.0, hi_open=True, default=cons.DEFAULT_RHO_MARGIN),
+    "tension_floor": Number(None, None, unit="N", default=cons.DEFAULT_TENSION_FLOOR),
+    "allow_divergence": Flag(default=False),
+    "check_rho": Flag(default=True),
+}, default={})
+"""The [constraints] table (`constraints.Constraints`)."""
 
 
 def _fail(source, where, got, expected):
-    raise ValueError(f"{source}: {where}: got {got!r}; expected {expected}")
+    raise SpecError(source, where, repr(got), expected)
 
 
-def _did_you_mean(key, allowed):
-    import difflib
-
-    m = difflib.get_close_matches(key, sorted(allowed), n=1)
-    return f" (did you mean {m[0]!r}?)" if m else ""
-
-
-def _parse_range(source, name, v) -> S.Range:
+def parse_range(source: str, where: str, v) -> S.Range:
+    """A search range: [lo, hi] (log scale) or {range = [lo, hi], scale, integer}."""
     scale, integer = "log", False
     if isinstance(v, dict):
-        extra = set(v) - {"range", "scale", "integer"}
-        if extra:
-            k = sorted(extra)[0]
-            _fail(source, f"search.{name}.{k}", k, "keys range, scale, integer"
-                  + _did_you_mean(k, {"range", "scale", "integer"}))
-        scale = v.get("scale", "log")
-        integer = v.get("integer", False)
-        v = v.get("range")
+        table = Table({"range": ListOf(Number(), min_len=2, max_len=2),
+                       "scale": Choice(("log", "linear"), default="log"),
+                       "integer": Flag(default=False)}).check(v, where, source)
+        v, scale, integer = table["range"], table["scale"], table["integer"]
     if (not isinstance(v, list) or len(v) != 2
             or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)):
-        _fail(source, f"search.{name}", v, "[lo, hi] (numbers) or {range = [lo, hi], scale = ...}")
-    if scale not in ("log", "linear"):
-        _fail(source, f"search.{name}.scale", scale, "'log' or 'linear'")
+        _fail(source, where, v, "[lo, hi] (numbers) or {range = [lo, hi], scale = ...}")
     try:
         return S.Range(float(v[0]), float(v[1]), scale == "log", bool(integer))
     except ValueError as e:
-        _fail(source, f"search.{name}", v, str(e).split("expected ")[-1])
+        _fail(source, where, v, str(e).split("expected ")[-1])
+
+
+def parse_family(source: str, where: str, table, controller: str) -> dict:
+    """The ranges, static choices and fixed values of one controller family's table
+    ([search] of a tuning spec, a family of a compare spec): dict(space, static, fixed).
+    Keys: a parameter name (a range), `static` (lists of choices), `fixed` (values)."""
+    if not isinstance(table, dict):
+        _fail(source, where, table, "a table of ranges")
+    allowed = S.PID_PARAMS if controller == "pid" else S.MPC_PARAMS
+    static_allowed = S.PID_STATIC if controller == "pid" else S.MPC_STATIC
+    space, fixed, static = {}, {}, {}
+    for k, v in table.items():
+        if k == "static":
+            if not isinstance(v, dict):
+                _fail(source, f"{where}.static", v, "a table of choices")
+            for sk, sv in v.items():
+                if sk not in static_allowed:
+                    _fail(source, f"{where}.static.{sk}", sk, f"one of {static_allowed}"
+                          + did_you_mean(sk, static_allowed))
+                if not isinstance(sv, list) or not sv:
+                    _fail(source, f"{where}.static.{sk}", sv, "a non-empty list of choices")
+                static[sk] = sv
+        elif k == "fixed":
+            if not isinstance(v, dict):
+                _fail(source, f"{where}.fixed", v, "a table {name = value}")
+            for fk, fv in v.items():
+                if fk not in allowed:
+                    _fail(source, f"{where}.fixed.{fk}", fk, f"one of {allowed}"
+                          + did_you_mean(fk, allowed))
+                fixed[fk] = float(Number().check(fv, f"{where}.fixed.{fk}", source))
+        else:
+            if k not in allowed:
+                _fail(source, f"{where}.{k}", k, f"a parameter from {allowed}, 'static' or "
+                      "'fixed'" + did_you_mean(k, [*allowed, "static", "fixed"]))
+            space[k] = parse_range(source, f"{where}.{k}", v)
+    if not space:
+        _fail(source, where, table, f"at least one range of {allowed}")
+    return dict(space=space, static=static, fixed=fixed)
 
 
 def load_search_spec(path) -> dict:
@@ -111,58 +159,28 @@ def load_search_spec(path) -> dict:
     path = Path(path)
     text = path.read_text()
     source = path.name
-    try:
-        tree = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"{source}: not valid TOML: {e}") from None
+    tree = parse_toml(text, source)
     extra = {k: tree.pop(k) for k in SECTIONS if k in tree}
     if "search" not in extra:
-        raise ValueError(f"{source}: search: missing table [search] (the screened ranges)")
+        _fail(source, "search", "nothing (the table is missing)", "a [search] table of ranges")
     controller = tree.get("tune", {}).get("controller", "pid")
-    allowed = S.PID_PARAMS if controller == "pid" else S.MPC_PARAMS
-    static_allowed = S.PID_STATIC if controller == "pid" else S.MPC_STATIC
-    space, fixed, static, before = {}, {}, {}, None
-    for k, v in extra["search"].items():
-        if k == "static":
-            for sk, sv in v.items():
-                if sk not in static_allowed:
-                    _fail(source, f"search.static.{sk}", sk, f"one of {static_allowed}"
-                          + _did_you_mean(sk, static_allowed))
-                if not isinstance(sv, list) or not sv:
-                    _fail(source, f"search.static.{sk}", sv, "a non-empty list of choices")
-                static[sk] = sv
-        elif k == "before":
-            if not isinstance(v, str) or not v.endswith(".toml"):
-                _fail(source, "search.before", v, "a path to a gains .toml (relative to the spec)")
-            p = Path(v) if Path(v).is_absolute() else path.parent / v
-            if not p.exists():
-                _fail(source, "search.before", v, "an existing file")
-            before = p
-        elif k == "fixed":
-            for fk, fv in v.items():
-                if fk not in allowed:
-                    _fail(source, f"search.fixed.{fk}", fk, f"one of {allowed}"
-                          + _did_you_mean(fk, allowed))
-                fixed[fk] = float(fv)
-        else:
-            if k not in allowed:
-                _fail(source, f"search.{k}", k, f"a parameter from {allowed}, 'static' or 'fixed'"
-                      + _did_you_mean(k, set(allowed) | {"static", "fixed"}))
-            space[k] = _parse_range(source, k, v)
-    if not space:
-        raise ValueError(f"{source}: search: got no ranges; expected at least one of {allowed}")
-    b = dict(extra.get("budget", {}))
-    for k in b:
-        if k not in _BUDGET_KEYS:
-            _fail(source, f"budget.{k}", k, f"one of {sorted(_BUDGET_KEYS)}"
-                  + _did_you_mean(k, _BUDGET_KEYS))
-    seed = int(b.pop("seed", 0))
+    search = dict(extra["search"]) if isinstance(extra["search"], dict) else extra["search"]
+    before = None
+    if isinstance(search, dict) and "before" in search:
+        v = search.pop("before")
+        if not isinstance(v, str) or not v.endswith(".toml"):
+            _fail(source, "search.before", v, "a path to a gains .toml (relative to the spec)")
+        before = Path(v) if Path(v).is_absolute() else path.parent / v
+        if not before.exists():
+            _fail(source, "search.before", v, "an existing file")
+    family = parse_family(source, "search", search, controller)
+    space, static, fixed = family["space"], family["static"], family["fixed"]
+    b = validate({"budget": extra.get("budget", {})}, Table({"budget": BUDGET_SCHEMA}),
+                 source)["budget"]
+    seed = int(b.pop("seed"))
     budget = S.Budget(**b)
-    c = dict(extra.get("constraints", {}))
-    for k in c:
-        if k not in _CONSTRAINT_KEYS:
-            _fail(source, f"constraints.{k}", k, f"one of {sorted(_CONSTRAINT_KEYS)}"
-                  + _did_you_mean(k, _CONSTRAINT_KEYS))
+    c = validate({"constraints": extra.get("constraints", {})},
+                 Table({"constraints": CONSTRAINTS_SCHEMA}), source)["constraints"]
     constraints = cons.Constraints(**c)
     spec = parse_spec(tree, path, text)  # the rest: the tuning spec's schema (one validator)
     groups = S.expand_groups(static) if static else ()
@@ -170,7 +188,7 @@ def load_search_spec(path) -> dict:
         try:
             spec.cfg.replace(**g)
         except ValueError as e:
-            raise ValueError(f"{source}: search.static: {e}") from None
+            raise SpecError(source, "search.static", repr(g), str(e)) from None
     return dict(spec=spec, space=space, static=static, groups=groups, fixed=fixed, before=before,
                 budget=budget, seed=seed, constraints=constraints, text=text)
 
