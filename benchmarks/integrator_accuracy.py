@@ -1,10 +1,14 @@
 """Integrator accuracy against cost, for both plants.
 
-Accuracy (float64): the paper's test move is run once in closed loop on a
-reference plant (RK4 x 16 substeps per 2 ms period) with traces on; its
-currents are then replayed open loop through each candidate plant from the
-same start, and the joint angles are compared with the reference at every
-control period. Errors are in encoder counts (p.encoder_counts_per_rev
+Accuracy (float64): the paper's test move is run in closed loop on a
+reference plant (RK4 x 16 substeps per 2 ms period) with traces on. Robot
+("replay"): its currents are replayed open loop through each candidate plant
+from the same start (the suspended robot is damped, so open-loop errors stay
+integration errors). Pendulum ("closed"): open loop, the stiff smoothed
+Coulomb friction near zero speed makes every replay drift by 1e5 counts, so
+each candidate runs the same closed loop instead, encoders unquantised (no
+count flips), noise-free. The joint angles are compared with the
+reference's at every control period. Errors are in encoder counts (p.encoder_counts_per_rev
 counts per 2 pi rad): the max over the move and joints, and at the end.
   robot: position MPC (eq. 30), the 0.95 m quintic, 1.2 s;
   pendulum: velocity MPC (eq. 19), the Fig. 2 velocity steps.
@@ -16,7 +20,7 @@ constraint, not the plant's tanh).
 Cost (float32): plant-only throughput, jit(vmap) of 50 steps at --batch
 variants, the candidates timed side by side in this process.
 
-Candidates: RK4 x 1, 2, 4 substeps; semi-implicit (symplectic) Euler x 2, 8.
+Candidates: RK4 x 1, 2, 4, 8 substeps; semi-implicit (symplectic) Euler x 2, 8.
 
 Usage:
   python benchmarks/integrator_accuracy.py
@@ -47,7 +51,7 @@ from jaxmpc import cable_robot, pendulum  # noqa: E402
 from jaxmpc import rollout as ro  # noqa: E402
 
 RK4, SIE = 0, 1
-CANDIDATES = [("RK4 x 1", RK4, 1), ("RK4 x 2", RK4, 2), ("RK4 x 4", RK4, 4),
+CANDIDATES = [("RK4 x 1", RK4, 1), ("RK4 x 2", RK4, 2), ("RK4 x 4", RK4, 4), ("RK4 x 8", RK4, 8),
               ("semi-implicit Euler x 2", SIE, 2), ("semi-implicit Euler x 8", SIE, 8)]
 REF_SUBSTEPS = 16
 BUDGET_COUNTS = 1e-3  # accuracy budget [encoder counts], see main()
@@ -149,32 +153,42 @@ def cost(cfg: ro.LoopConfig, p64, batch: int, steps: int, rounds: int) -> dict:
         return {name: batch * steps / float(np.median(t)) for name, t in times.items()}
 
 
+def closed_loop_thetas(cfg: ro.LoopConfig, sc: ro.Scenario, p) -> np.ndarray:
+    """Measured (unquantised) joint angles (T, n) [rad] of the closed loop on plant p."""
+    cfg = cfg.replace(quantize=False)
+    m = jax.jit(partial(ro.rollout, cfg))(sc._replace(plant=p))
+    return np.asarray(m.traces.q_meas)
+
+
 def study(plant: str, args) -> list[str]:
     cfg = _cfg(plant, args.duration)
+    closed = plant == "pendulum"
     sc, currents = reference_currents(cfg)
     p = sc.plant
     counts = float(p.encoder_counts_per_rev) / (2 * np.pi)
-    ref = replay(cfg, p, sc, currents)
+    ref = closed_loop_thetas(cfg, sc, p) if closed else replay(cfg, p, sc, currents)
     mj = mujoco_replay(cfg, _with(p, RK4, REF_SUBSTEPS), sc, currents) if plant != "pendulum" \
         else None
     if plant == "pendulum":  # frictionless copies for the MuJoCo cross-check
         pf = dataclasses.replace(p, coulomb_friction=jnp.zeros_like(p.coulomb_friction))
         mj = mujoco_replay(cfg, pf, sc, currents)
-        ref_cmp = replay(cfg, pf, sc, currents)
+        ref_cmp = replay(cfg, pf, sc, currents)  # MuJoCo check: open loop, same currents
     else:
         ref_cmp = ref
     mj_err = np.abs(mj - ref_cmp) * counts
     rates = cost(cfg, p, args.batch, args.cost_steps, args.rounds)
     base = rates["RK4 x 2"]
     lines = [f"{plant}: {cfg.task} MPC test move, {cfg.n_steps} periods of {cfg.Ts * 1e3:g} ms, "
-             f"{p.encoder_counts_per_rev:.0f} counts/rev; reference RK4 x {REF_SUBSTEPS}",
+             f"{p.encoder_counts_per_rev:.0f} counts/rev; reference RK4 x {REF_SUBSTEPS}; "
+             f"{'closed loop, unquantised' if closed else 'open-loop replay of its currents'}",
              f"  reference vs MuJoCo C (mj_step RK4, same timestep"
              f"{', frictionless' if plant == 'pendulum' else ''}): max {mj_err.max():.2e} counts, "
              f"end {mj_err[-1].max():.2e} counts",
              f"  {'integrator':<26} {'max err [counts]':>17} {'end err [counts]':>17} "
              f"{'plant v-steps/s':>16} {'cost vs RK4x2':>14} {'in budget':>10}"]
     for name, integ, sub in CANDIDATES:
-        th = replay(cfg, _with(p, integ, sub), sc, currents)
+        pc = _with(p, integ, sub)
+        th = closed_loop_thetas(cfg, sc, pc) if closed else replay(cfg, pc, sc, currents)
         err = np.abs(th - ref) * counts
         ok = "yes" if err.max() <= BUDGET_COUNTS else "no"
         lines.append(f"  {name:<26} {err.max():>17.2e} {err[-1].max():>17.2e} "
