@@ -38,6 +38,11 @@ def fronts_figure(path, spec, screens, fronts, kinds, unit: str) -> Path:
         if any(np.any(fronts[k][f]["feasible"]) for f in spec.families):
             ax.set_xscale("log")
             ax.set_yscale("log")
+            # Narrow log ranges label their minor ticks, which overlap: label decades only.
+            from matplotlib.ticker import NullFormatter
+
+            ax.xaxis.set_minor_formatter(NullFormatter())
+            ax.yaxis.set_minor_formatter(NullFormatter())
         else:
             ax.text(0.5, 0.5, "no feasible candidate", ha="center", transform=ax.transAxes)
         ax.set_xlabel("RMS du [A]" + ("" if k == "nominal" else " (CVaR)"))
