@@ -137,23 +137,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="figure folder (default: RESULTS/replays)")
     p.set_defaults(func=_replay)
 
-    p = sub.add_parser("tune", help="autotuning from a TOML spec")
-    tuning.add_tune_arguments(p)
-    p.set_defaults(func=tuning.main_tune)
-
-    p = sub.add_parser("stability", help="spectral-radius map of the linearised closed loop")
-    stability.add_stability_arguments(p)
-    p.set_defaults(func=stability.main_stability)
-
-    p = sub.add_parser("reproduce", help="the paper's experiments: figures and table")
-    reproduce.add_reproduce_arguments(p)
-    p.set_defaults(func=reproduce.main_reproduce)
-
     from jaxmpc import compare
 
-    p = sub.add_parser("compare", help="Pareto fronts (tracking error vs RMS du), PID vs MPC")
-    compare.add_compare_arguments(p)
-    p.set_defaults(func=compare.main_compare)
+    # Commands whose arguments and runner live in their own room.
+    for name, help_, add_arguments, run in (
+            ("tune", "autotuning from a TOML spec", tuning.add_tune_arguments,
+             tuning.main_tune),
+            ("stability", "spectral-radius map of the linearised closed loop",
+             stability.add_stability_arguments, stability.main_stability),
+            ("reproduce", "the paper's experiments: figures and table",
+             reproduce.add_reproduce_arguments, reproduce.main_reproduce),
+            ("compare", "Pareto fronts (tracking error vs RMS du), PID vs MPC",
+             compare.add_compare_arguments, compare.main_compare)):
+        p = sub.add_parser(name, help=help_)
+        add_arguments(p)
+        p.set_defaults(func=run)
 
     p = sub.add_parser("export-mjcf", help="write the MuJoCo models of both plants")
     p.add_argument("--out", default="mjcf")
