@@ -47,7 +47,6 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 
-from jaxmpc import cable_robot, pendulum  # noqa: E402
 from jaxmpc import rollout as ro  # noqa: E402
 
 RK4, SIE = 0, 1

@@ -148,7 +148,7 @@ class Evaluator:
         dummy = {n: jax.numpy.ones((K,), self.dtype) for n in names}
         cfg = p.group_cfg(group).replace(checkpoint=False)
         t0 = time.perf_counter()
-        f = S._screen_fn(cfg, p.loss, p.objective, names, fixed).lower(dummy, p.batch).compile()
+        f = S.screen_fn(cfg, p.loss, p.objective, names, fixed).lower(dummy, p.batch).compile()
         self.compile_s[key] = time.perf_counter() - t0
         # rho: one compiled K = 1 call per group, looped over the candidates (its run
         # costs about a millisecond; its compile, a minute on the robot, is paid once).
@@ -157,7 +157,7 @@ class Evaluator:
             rcfg = p.group_cfg(group).replace(quantize=False, checkpoint=False)
             one = {n: jax.numpy.ones((1,), self.dtype) for n in names}
             t0 = time.perf_counter()
-            self.compiled[rkey] = S._rho_fn(rcfg, names, fixed).lower(
+            self.compiled[rkey] = S.rho_fn(rcfg, names, fixed).lower(
                 jax.device_put(one, self.cpu), self.cpu_batch).compile()
             self.compile_s[rkey] = time.perf_counter() - t0
         self.compiled[key] = (f, self.compiled[rkey])
@@ -428,9 +428,9 @@ def run_problem(name, full, batch, seed, methods, referee=True):
 def format_table(out: dict) -> str:
     lines = [f"{out['problem']} ({out['spec']}, window {out['duration']} s, {out['variants']} "
              f"variants, {out['groups']} groups)",
-             f"| method | loss, float64 re-check | loss, float32 re-check | loss seen by the "
-             f"method | feasible | settled | evaluations | wall [s] | wall+compile [s] | group | "
-             f"at range edge |",
+             "| method | loss, float64 re-check | loss, float32 re-check | loss seen by the "
+             "method | feasible | settled | evaluations | wall [s] | wall+compile [s] | group | "
+             "at range edge |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     ref = all("loss64" in r for r in out["rows"])
     key = "loss64" if ref else "loss"

@@ -274,7 +274,7 @@ def _front_screen_fn(cfg: ro.LoopConfig, names: tuple, fixed_items: tuple):
     tail = SETTLE_TAIL
 
     def one(params, sc):
-        m = ro.rollout(cfg, S._apply(cfg, sc, params, fixed))
+        m = ro.rollout(cfg, S.apply_params(cfg, sc, params, fixed))
         t_end = ro.move_end_time(cfg, sc.reference)
         # Settled: the error last left the band before the window's final `tail` s.
         settled = (~m.diverged) & (t_end + m.settling_time <= cfg.duration - tail)
@@ -288,7 +288,7 @@ def _front_screen_fn(cfg: ro.LoopConfig, names: tuple, fixed_items: tuple):
 def _front_rho_fn(cfg: ro.LoopConfig, names: tuple, fixed_items: tuple):
     fixed = dict(fixed_items)
     return jax.jit(jax.vmap(lambda p, b: jax.vmap(
-        lambda sc: cons.rho_of(cfg, S._apply(cfg, sc, p, fixed)))(b), in_axes=(0, None)))
+        lambda sc: cons.rho_of(cfg, S.apply_params(cfg, sc, p, fixed)))(b), in_axes=(0, None)))
 
 
 @dataclass
@@ -325,8 +325,8 @@ def screen_family(spec: CompareSpec, family: str, batch, verbose=True) -> Screen
         names = S.active_params(prob, group)
         cands = S.sobol(prob.space, names, spec.n_screen, spec.seed + gi, S.hp_is_integer(cfg))
         if S.hp_is_integer(cfg):
-            cands = S._dedupe(cands)
-        params = S._as_arrays(cands, dtype)
+            cands = S.dedupe(cands)
+        params = S.as_arrays(cands, dtype)
         keys = tuple(params)
         fixed = tuple(sorted((k, float(v)) for k, v in prob.fixed.items() if k not in params))
         t0 = time.perf_counter()

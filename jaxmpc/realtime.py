@@ -61,7 +61,7 @@ def position_step_fn(p: cable_robot.CableRobotParams, Hp, Ts: float | None = Non
     K = jnp.diag(K_tau)
 
     def step(state, inputs):
-        pos, quat, last, u_prev, y_pred = (state[0:3], state[3:7], state[7:13], state[13:19],
+        pos, quat, last, _, y_pred = (state[0:3], state[3:7], state[7:13], state[13:19],
                                            state[19:25])
         theta, r, dr = inputs[0:6], inputs[6:12], inputs[12:18]
         theta_dot = (theta - last) / Ts

@@ -68,7 +68,7 @@ def test_default_params_load_both_plants():
     assert isinstance(rp.substeps, int)
     assert rp.substeps == default(CABLE_ROBOT_FIELDS, "simulation.substeps")
     assert isinstance(rp.gyroscopic, int) and rp.gyroscopic == 1
-    assert len(jax.tree_util.tree_leaves(pp)) == len(dataclasses.fields(pp)) - 1
+    assert len(jax.tree_util.tree_leaves(pp)) == len(dataclasses.fields(pp)) - 2
     assert len(jax.tree_util.tree_leaves(rp)) == len(dataclasses.fields(rp)) - 3
     assert rp.b.shape == (6, 3) and rp.a_local.shape == (6, 3) and rp.inertia_diag.shape == (3,)
     # Experiment / trajectory tables.

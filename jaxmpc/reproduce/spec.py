@@ -26,7 +26,7 @@ from jaxmpc import control, variants
 from jaxmpc import rollout as ro
 from jaxmpc.io import fields as F
 from jaxmpc.io.gains import MODE_FIELDS, read_gains
-from jaxmpc.io.schema import (Choice, Flag, ListOf, Name, Number, SpecError, Table, Text,
+from jaxmpc.io.schema import (REQUIRED, Choice, Flag, ListOf, Name, Number, SpecError, Table, Text,
                               did_you_mean, validate)
 from jaxmpc.io.toml import read_toml
 from jaxmpc.plants import registry
@@ -142,7 +142,7 @@ SCHEMA = Table({
         "tau_f": Number(0.0, 10.0, unit="s", default=0.0),
     }, default={}),
     "grid": Table({
-        "kp": _pair(True), "ki": _pair(True), "kd": _pair(True),
+        "kp": _pair(True, REQUIRED), "ki": _pair(True, REQUIRED), "kd": _pair(True, REQUIRED),
         "points": Number(1, 50, integer=True, default=5),
         "kd_zero": Flag(default=True),
         "refine": Flag(default=True),

@@ -103,7 +103,8 @@ from jaxmpc.tuning.search import Budget, Problem, Range, screen, screen_rho
 from jaxmpc.tuning.search import search as search_tune
 
 __all__ = [
-    "Budget", "Constraints", "Problem", "Range", "screen", "screen_rho", "search_tune",
+    "Budget", "Constraints", "Problem", "Range", "constraints", "screen", "screen_rho", "search",
+    "search_run", "search_tune",
     "GAIN_NAMES", "Layout", "LossWeights", "MISMATCH_FIELDS", "OBJECTIVES", "Objective",
     "OptimizerSpec", "SCHEDULES", "Setup", "TUNABLE", "TrainState", "TuneResult", "TuneSpec",
     "add_tune_arguments", "aggregate", "as_batch", "best_horizon", "best_unflagged", "evaluate",

@@ -96,7 +96,7 @@ class ScreenResult(NamedTuple):
 
 
 @functools.lru_cache(maxsize=64)
-def _screen_fn(cfg: LoopConfig, weights: LossWeights, objective: Objective,
+def screen_fn(cfg: LoopConfig, weights: LossWeights, objective: Objective,
                names: tuple, fixed_items: tuple):
     fixed = dict(fixed_items)
 
@@ -113,7 +113,7 @@ def _screen_fn(cfg: LoopConfig, weights: LossWeights, objective: Objective,
 
 
 @functools.lru_cache(maxsize=64)
-def _rho_fn(cfg: LoopConfig, names: tuple, fixed_items: tuple):
+def rho_fn(cfg: LoopConfig, names: tuple, fixed_items: tuple):
     fixed = dict(fixed_items)
 
     def per_candidate(params, batch):
@@ -131,7 +131,7 @@ def _timed(fn, *args):
     return out, time.perf_counter() - t1, t1 - t0
 
 
-def _as_arrays(params: dict, dtype) -> dict:
+def as_arrays(params: dict, dtype) -> dict:
     return {k: jnp.asarray(np.asarray(v, np.float64), dtype) for k, v in sorted(params.items())}
 
 
@@ -144,9 +144,9 @@ def screen(problem: Problem, group: dict, candidates: dict, *, rho: bool | int =
     Candidates are shared by all joints."""
     cfg = problem.group_cfg(group).replace(checkpoint=False)
     dtype = problem.batch.model.mass.dtype
-    params = _as_arrays(candidates, dtype)
+    params = as_arrays(candidates, dtype)
     fixed = tuple(sorted((k, float(v)) for k, v in problem.fixed.items() if k not in params))
-    fn = _screen_fn(cfg, problem.loss, problem.objective, tuple(params), fixed)
+    fn = screen_fn(cfg, problem.loss, problem.objective, tuple(params), fixed)
     out, wall, comp = _timed(fn, params, problem.batch)
     out = {k: np.asarray(v) for k, v in out.items()}
     K = out["objective"].shape[0]
@@ -173,11 +173,11 @@ def screen_rho(problem: Problem, group: dict, candidates: dict, *, timed: bool =
     its operating point (one compiled call; inf for a non-finite Jacobian)."""
     cfg = problem.group_cfg(group).replace(quantize=False, checkpoint=False)
     dtype = problem.batch.model.mass.dtype
-    params = _as_arrays(candidates, dtype)
+    params = as_arrays(candidates, dtype)
     if not params:
         params = {}
     fixed = tuple(sorted((k, float(v)) for k, v in problem.fixed.items() if k not in params))
-    fn = _rho_fn(cfg, tuple(params), fixed)
+    fn = rho_fn(cfg, tuple(params), fixed)
     out, wall, comp = _timed(fn, params, problem.batch)
     rho = np.asarray(out, np.float64)
     return (rho, wall, comp) if timed else rho
@@ -251,7 +251,7 @@ def check(problem: Problem, group: dict, params: dict) -> Check:
     out = {k: np.asarray(v) for k, v in _check_fn(cfg, problem.loss, fixed)(
         pv, problem.batch).items()}
     rcfg = problem.group_cfg(group).replace(quantize=False, checkpoint=False)
-    rho = float(np.max(_rho_fn(rcfg, tuple(pv), fixed)(
+    rho = float(np.max(rho_fn(rcfg, tuple(pv), fixed)(
         jax.tree_util.tree_map(lambda x: x[None], pv), problem.batch)))
     obj = float(aggregate(jnp.asarray(out["loss"]), problem.objective))
     c = problem.constraints
