@@ -152,8 +152,8 @@ def controllers(s):
 
     def pos_full_old(theta, qd, gpos, gquat, r, dr, d):
         # the array / jvp implementation before the unrolled kernels
-        pos, quat, _ = cable_robot._forward_kinematics_reference(p, theta, gpos, gquat)
-        M, h = cable_robot._terms_reference(p, pos, quat, qd)
+        pos, quat, _ = cable_robot.forward_kinematics_reference(p, theta, gpos, gquat)
+        M, h = cable_robot.terms_reference(p, pos, quat, qd)
         return pos_law(M, h, theta, qd, r, dr, d)
 
     def gen_law(M, h, q, qd, r, dr, d, u_prev):
@@ -222,7 +222,7 @@ def _interleaved(s, rounds: int = 40, per_round: int = 100):
         return f
 
     args = (s["theta"], s["theta_dot"], s["guess_pos"], s["guess_quat"], s["r"], s["dr"], s["d"])
-    old = full(cable_robot._forward_kinematics_reference, cable_robot._terms_reference, 4)
+    old = full(cable_robot.forward_kinematics_reference, cable_robot.terms_reference, 4)
     new = full(cable_robot.forward_kinematics, cable_robot.terms, 4)
     inputs = jnp.concatenate([s["theta"], s["r"], s["dr"]])
     cands = [("old path (array FK x4 + terms), jit", jax.jit(old), args),

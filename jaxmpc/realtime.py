@@ -30,7 +30,8 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 
-from jaxmpc import cable_robot, linalg, mpc
+from jaxmpc import cable_robot, mpc
+from jaxmpc.core import linalg
 
 N = cable_robot.N_CABLES
 # Layout of the flat controller state (float vector):
@@ -40,7 +41,8 @@ STATE_SIZE = 25
 
 
 def position_step_fn(p: cable_robot.CableRobotParams, Hp, Ts: float | None = None,
-                     fk_iterations: int = 3, impl: str = "array") -> Callable:
+                     fk_iterations: int = cable_robot.CLOSED_LOOP_FK_ITERATIONS,
+                     impl: str = "array") -> Callable:
     """The pure step `f(state (25,), inputs (18,)) -> (u (6,) [A], state (25,))`.
 
     inputs = [theta (6,) measured angles [rad], r (6,) = theta_ref(t_{k+1})
@@ -51,7 +53,7 @@ def position_step_fn(p: cable_robot.CableRobotParams, Hp, Ts: float | None = Non
     or "unrolled" (the scalar kernels: fastest batched, slower alone).
     """
     if impl == "array":
-        fk, terms = cable_robot._forward_kinematics_reference, cable_robot._terms_reference
+        fk, terms = cable_robot.forward_kinematics_reference, cable_robot.terms_reference
     elif impl == "unrolled":
         fk, terms = cable_robot.forward_kinematics, cable_robot.terms
     else:
@@ -92,7 +94,8 @@ def initial_state(p: cable_robot.CableRobotParams, start, quat=(1.0, 0.0, 0.0, 0
 
 
 def compiled_position_step(p: cable_robot.CableRobotParams, Hp, start, Ts: float | None = None,
-                           fk_iterations: int = 3, device=None, impl: str = "array"):
+                           fk_iterations: int = cable_robot.CLOSED_LOOP_FK_ITERATIONS,
+                           device=None, impl: str = "array"):
     """AOT-compiles `position_step_fn` for one robot; returns (step, state0).
 
     `step(state, inputs)` is a `jax.stages.Compiled`: no tracing, no jit cache

@@ -28,6 +28,7 @@ import jax.numpy as jnp
 from jaxmpc import control, pid, references, sensors
 from jaxmpc.core.pytree import all_finite
 from jaxmpc.plants import registry
+from jaxmpc.plants.cable_robot import CLOSED_LOOP_FK_ITERATIONS
 from jaxmpc.plants.base import Plant
 
 PLANTS = registry.PLANTS
@@ -51,7 +52,8 @@ class LoopConfig:
         general solver's masking) [steps].
       derivative, anti_windup: see `jaxmpc.pid`.
       quantize: quantise the encoders.
-      fk_iterations: Newton iterations of the robot's forward kinematics.
+      fk_iterations: Newton iterations of the robot's forward kinematics per period
+        (default `cable_robot.CLOSED_LOOP_FK_ITERATIONS`, where the choice is measured).
       error_bound: |tracking error| past which a run counts as diverged
         [rad or rad/s, by task]; None = 1 rad (2 cm of cable on the robot) for
         position, 50 rad/s for velocity.
@@ -77,7 +79,7 @@ class LoopConfig:
     derivative: str = "measurement"
     anti_windup: str = "clamp"
     quantize: bool = True
-    fk_iterations: int = 3
+    fk_iterations: int = CLOSED_LOOP_FK_ITERATIONS
     error_bound: float | None = None
     settle_band: float | None = None
     fk_tolerance: float = 1e-3

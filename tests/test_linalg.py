@@ -1,4 +1,4 @@
-"""jaxmpc.linalg: unrolled Cholesky and normal-equation solves against numpy/jnp."""
+"""jaxmpc.core.linalg: unrolled Cholesky and normal-equation solves against numpy/jnp."""
 
 from __future__ import annotations
 

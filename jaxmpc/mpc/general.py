@@ -58,7 +58,7 @@ def _first_block_solve(H, g, n: int, Hc: int):
     Eliminates the blocks Hc, Hc-1, ..., 2 onto the first one (symmetric block
     Gaussian elimination: each pivot block is an SPD Schur complement) and
     solves only for x_1, so there is no back substitution. Every pivot solve
-    is an unrolled n x n Cholesky (`jaxmpc.linalg.cho_solve`) with a matrix
+    is an unrolled n x n Cholesky (`jaxmpc.core.linalg.cho_solve`) with a matrix
     right-hand side, which XLA fuses and vectorises under vmap.
     """
     for j in reversed(range(1, Hc)):
@@ -168,7 +168,7 @@ def general_velocity_control(
         is ignored.
       solver: "lapack" (default: one jax.scipy cho_factor of the whole
         system; compiles in ~2 s) or "block" (block elimination onto u_1 with
-        unrolled n x n Cholesky pivots from `jaxmpc.linalg`; about 2x faster
+        unrolled n x n Cholesky pivots from `jaxmpc.core.linalg`; about 2x faster
         per instance under a large vmap at Hc = 1, no faster at Hc = 3, and its
         compile time grows quickly with Hc: ~8 s at n = 6, Hc = 3).
     Returns:

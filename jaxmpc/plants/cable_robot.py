@@ -33,6 +33,7 @@ Jdot thetadot comes from `jax.jvp` of K along the twist: Jdot = -J Kdot J.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -152,6 +153,14 @@ def jacobian(p: CableRobotParams, position, quat) -> jax.Array:
     return linalg.solve(A, B)
 
 
+# Newton iterations of the FK inside a closed loop, warm-started from the last period's
+# pose. Measured on the paper's move (float64, position MPC, 3 s): the joint-angle
+# residual is 9.7e-5 rad after 1, 6.3e-11 rad after 2 and 2.8e-14 rad after 3 iterations,
+# against an encoder count of 7.7e-4 rad; the sse agrees to 1e-9 between 2 and 3. So 2
+# (the third costs 0.17 us per variant-step and buys nothing measurable).
+CLOSED_LOOP_FK_ITERATIONS = 2
+
+
 def forward_kinematics(
     p: CableRobotParams,
     theta: jax.Array,
@@ -175,10 +184,39 @@ def forward_kinematics(
       after the last iteration (large when it did not converge).
     """
     # Unrolled scalar arithmetic (jaxmpc.plants.cable_kernels): same steps.
+    return _fk_kernel(p, theta, position_guess, quat_guess, iterations)
+
+
+# The kernels' values with the array versions' derivatives (the same maths, equal to 1e-12
+# in float64: tests/test_cable_kernels.py). Why: forward mode through the unrolled scalar
+# kernels makes XLA:CPU re-fuse their long scalar chains into every tangent, and the
+# closed-loop Jacobian (36 tangents: jaxmpc.stability, the tuner's rho constraint) compiled
+# for over 20 minutes; through the array versions it compiles in a minute or two.
+@functools.partial(jax.custom_jvp, nondiff_argnums=(4,))
+def _fk_kernel(p, theta, position_guess, quat_guess, iterations):
     return cable_kernels.forward_kinematics(p, theta, position_guess, quat_guess, iterations)
 
 
-def _forward_kinematics_reference(p: CableRobotParams, theta, position_guess, quat_guess,
+@_fk_kernel.defjvp
+def _fk_kernel_jvp(iterations, primals, tangents):
+    _, tangent = jax.jvp(lambda *a: forward_kinematics_reference(*a, iterations), primals,
+                         tangents)
+    return _fk_kernel(*primals, iterations), tangent
+
+
+@jax.custom_jvp
+def _terms_kernel(p, position, quat, theta_dot):
+    return cable_kernels.terms(p, position, quat, theta_dot)
+
+
+@_terms_kernel.defjvp
+def _terms_kernel_jvp(primals, tangents):
+    _, tangent = jax.jvp(terms_reference, primals, tangents)
+    return _terms_kernel(*primals), tangent
+
+
+
+def forward_kinematics_reference(p: CableRobotParams, theta, position_guess, quat_guess,
                                   iterations: int = 4):
     """`forward_kinematics` with jnp arrays (the test oracle and the old path)."""
     position, quat = position_guess, quat_guess
@@ -227,8 +265,8 @@ def terms(p: CableRobotParams, position, quat, theta_dot) -> tuple[jax.Array, ja
       M (6, 6) [kg m^2] and h_N (6,) [N m].
     """
     # Unrolled, with Kdot xdot in closed form; `terms_reference` is the
-    # array/jvp version it is tested against.
-    return cable_kernels.terms(p, position, quat, theta_dot)
+    # array/jvp version it is tested against (and differentiated through: `_terms_kernel`).
+    return _terms_kernel(p, position, quat, theta_dot)
 
 
 def terms_reference(p: CableRobotParams, position, quat, theta_dot):
@@ -375,6 +413,7 @@ def energy(p: CableRobotParams, state: CableRobotState) -> jax.Array:
 
 __all__ = [
     "CableRobotParams",
+    "CLOSED_LOOP_FK_ITERATIONS",
     "CableRobotState",
     "N_CABLES",
     "RK4",
@@ -399,5 +438,6 @@ __all__ = [
     "step_reference",
     "terms",
     "terms_reference",
+    "forward_kinematics_reference",
     "velocity_matrices",
 ]

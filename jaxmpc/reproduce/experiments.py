@@ -8,6 +8,8 @@ are fed r = theta_ref(t_{k+1}); the PID compares the measurement at t_k with
 theta_ref(t_k); the metrics compare the true state at t_k with theta_ref(t_k).
 The encoders are quantised (counts from the spec).
 
+MPC settings: `[mpc] gains_file` (a tuned file: H_p, lambda, H_c, reference,
+d-estimator) when it exists, else the paper's H_p and the spec's modes.
 PID gains: `[pid] gains_file` (relative to the spec) when it exists, read by
 `io.gains.read_gains` (its modes included). Otherwise a grid search on the
 paper's criterion, the summed squared joint error (`Metrics.sse`): one vmapped
@@ -82,20 +84,26 @@ def grid_axes(grid: GridSpec, points: int, center: tuple[float, float, float] | 
 
 
 def loop_config(spec: ExperimentSpec, controller: str, duration: float, **modes) -> ro.LoopConfig:
-    """The rollout configuration of `spec` for one controller (traces on)."""
+    """The rollout configuration of `spec` for one controller (traces on); `modes`
+    (a gains file's `loop_modes`) override the spec's."""
+    spec_modes = dict(disturbance=spec.disturbance, reference=spec.reference,
+                      derivative=spec.derivative, anti_windup=spec.anti_windup)
     return ro.LoopConfig(
         plant=spec.plant, task=spec.task, controller=controller, duration=duration, Ts=spec.Ts,
-        disturbance=spec.disturbance, reference=spec.reference, predictor=spec.predictor,
-        derivative=modes.get("derivative", spec.derivative),
-        anti_windup=modes.get("anti_windup", spec.anti_windup),
-        quantize=spec.quantize, settle_band=spec.settle_band, traces=True)
+        predictor=spec.predictor, quantize=spec.quantize, settle_band=spec.settle_band,
+        traces=True, **{**spec_modes, **modes})
 
 
-def scenario(spec: ExperimentSpec, cfg: ro.LoopConfig) -> ro.Scenario:
-    """The default plant, model and reference, with the spec's H_p and encoder, changed
-    by the spec's [variant] axis values (`jaxmpc.variants.apply`)."""
-    base = ro.default_scenario(cfg, Hp=spec.Hp, counts_per_rev=spec.counts_per_rev,
+def scenario(spec: ExperimentSpec, cfg: ro.LoopConfig, mpc: dict | None = None) -> ro.Scenario:
+    """The default plant, model and reference, with the spec's H_p (or the tuned `mpc`
+    table's H_p and lambda) and encoder, changed by the spec's [variant] axis values
+    (`jaxmpc.variants.apply`)."""
+    mpc = mpc or {}
+    base = ro.default_scenario(cfg, Hp=mpc.get("Hp", spec.Hp), counts_per_rev=spec.counts_per_rev,
                                seed=spec.seed)
+    if "lam" in mpc:
+        lam = mpc["lam"] * jnp.eye(cfg.n_joints, dtype=base.model.mass.dtype)
+        base = base._replace(mpc=base.mpc._replace(lam=lam))
     if not spec.variant:
         return base
     dtype = base.plant.mass.dtype
@@ -174,19 +182,35 @@ def run_experiment(spec: ExperimentSpec, *, quick: bool = False, gains: str = "a
     Returns:
       {"spec", "duration", "mpc": Metrics, "pid": Metrics (numpy, with
       traces), "gains": {kp, ki, kd, tau_f, kb}, "gains_source": str,
-      "pid_modes": {derivative, anti_windup}, "reference": the scenario's
+      "pid_modes": {derivative, anti_windup}, "mpc_source": str, "mpc_settings":
+      {Hp, lam, Hc, reference, disturbance}, "reference": the scenario's
       reference pytree, "move_end": when it stops moving [s], "settle_band"}.
     """
     duration = spec.quick_duration if quick else spec.duration
     out: dict[str, Any] = {"spec": spec, "duration": duration}
 
     t0 = time.perf_counter()
-    cfg = loop_config(spec, "mpc", duration)
-    sc = scenario(spec, cfg)
+    mpc_file = spec.mpc_gains_file
+    if gains == "auto" and mpc_file is not None and mpc_file.exists():
+        tuned = read_gains(mpc_file, spec.n_joints)
+        if not tuned.mpc:
+            raise SpecError(spec.source, "mpc.gains_file", repr(str(mpc_file)),
+                            "a gains file with an [mpc] table")
+        cfg = loop_config(spec, "mpc", duration, **tuned.loop_modes)
+        sc = scenario(spec, cfg, tuned.mpc)
+        out["mpc_source"] = f"file {mpc_file.name}"
+    else:
+        cfg = loop_config(spec, "mpc", duration)
+        sc = scenario(spec, cfg)
+        out["mpc_source"] = "the paper's H_p"
     out["mpc"] = _run(cfg, sc, quick)
+    out["mpc_settings"] = {"Hp": float(sc.mpc.Hp), "lam": float(sc.mpc.lam[0, 0]),
+                           "Hc": cfg.Hc, "reference": cfg.reference,
+                           "disturbance": cfg.disturbance}
     out["reference"] = to_numpy(sc.reference)
     out["move_end"] = float(ro.move_end_time(cfg, sc.reference))
-    log(f"   mpc (H_p = {spec.Hp:g}) done in {time.perf_counter() - t0:.1f} s")
+    log(f"   mpc ({out['mpc_source']}: H_p = {float(sc.mpc.Hp):g}, {cfg.reference}) done in "
+        f"{time.perf_counter() - t0:.1f} s")
 
     t0 = time.perf_counter()
     if gains == "auto" and spec.gains_file is not None and spec.gains_file.exists():

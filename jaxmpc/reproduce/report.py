@@ -49,9 +49,11 @@ def experiment_rows(results: list[dict]) -> list[dict]:
                    "quantized": s.quantize,
                    **summarize(r[c])}
             if c == "mpc":
-                row["settings"] = (f"H_p={s.Hp:g}, d={s.disturbance}, predictor={s.predictor}, "
-                                   f"reference={s.reference}")
-                row["gains_source"] = "-"
+                m = r["mpc_settings"]
+                row["settings"] = (f"H_p={m['Hp']:g}, lambda={m['lam']:g}, H_c={m['Hc']}, "
+                                   f"d={m['disturbance']}, predictor={s.predictor}, "
+                                   f"reference={m['reference']}")
+                row["gains_source"] = r["mpc_source"]
             else:
                 row["settings"] = (gains_text(r["gains"]) + f", derivative on "
                                    f"{r['pid_modes']['derivative']}, anti-windup "

@@ -61,8 +61,8 @@ class ExperimentSpec:
       seed: PRNG seed (sensor noise; zero noise by default).
       settle_band: |error| band of the settling time [rad or rad/s], or None
         for the rollout's default (0.02 rad, 0.5 rad/s).
-      Hp: MPC prediction horizon [samples]; disturbance, predictor, reference:
-        see `control.mpc_controller`.
+      Hp: the paper's MPC prediction horizon [samples]; disturbance, predictor,
+        reference: see `control.mpc_controller` (used without a tuned MPC file).
       gains_file: tuned PID gains (resolved path) or None; derivative,
         anti_windup, tau_f: PID modes and filter for the grid search.
       grid: GridSpec.
@@ -71,6 +71,9 @@ class ExperimentSpec:
       steady_after: [s] after each reference step, start of the "steady" part
         used for the pendulum's sinusoidal-error fit.
       source: the spec file.
+      variant: [variant] axis values (`jaxmpc.variants`).
+      mpc_gains_file: tuned MPC settings (resolved path: H_p, lambda, H_c,
+        reference, d-estimator) or None; used instead of Hp and the modes above.
     """
 
     name: str
@@ -100,6 +103,7 @@ class ExperimentSpec:
     steady_after: float
     source: str = ""
     variant: dict = dataclasses.field(default_factory=dict)
+    mpc_gains_file: Path | None = None
 
     @property
     def n_joints(self) -> int:
@@ -130,6 +134,8 @@ SCHEMA = Table({
     "seed": Number(0, 2**31 - 1, integer=True, default=0),
     "settle_band": Number(0.0, 1e4, lo_open=True, default=None),
     "mpc": Table({
+        "gains_file": Text(what="a path to a tuned MPC gains TOML (relative to the spec)",
+                           default=None),
         "Hp": Number(1.0, float(ro.LoopConfig().hp_max)),
         "disturbance": Choice(control.DISTURBANCE_MODES, default="prediction"),
         "predictor": _with_default(F.LOOP_FIELDS["predictor"], "published"),
@@ -171,9 +177,8 @@ def parse_spec(tree: dict, source: str = "<spec>", base_dir: Path | None = None)
     """Validates a parsed experiment spec; see `load_spec`."""
     v = validate(tree, SCHEMA, source)
     m, p, g, q, pl = v["mpc"], v["pid"], v["grid"], v["quick"], v["plot"]
-    gains_file = None
-    if p["gains_file"] is not None:
-        gains_file = F.resolve_path(p["gains_file"], base_dir)
+    gains_file, mpc_gains_file = (None if t["gains_file"] is None
+                                  else F.resolve_path(t["gains_file"], base_dir) for t in (p, m))
     grid = GridSpec(*(_bounds(g[k], source, f"grid.{k}") for k in ("kp", "ki", "kd")),
                     g["points"], g["kd_zero"], g["refine"])
     duration = float(v["duration"])
@@ -191,7 +196,8 @@ def parse_spec(tree: dict, source: str = "<spec>", base_dir: Path | None = None)
         duration, float(v["Ts"]), v["counts_per_rev"], v["quantize"], v["seed"],
         v["settle_band"], float(m["Hp"]), m["disturbance"], m["predictor"], m["reference"],
         gains_file, p["derivative"], p["anti_windup"], float(p["tau_f"]), grid, quick_duration,
-        q["grid_points"], zoom, float(pl["steady_after"]), source, dict(v["variant"]))
+        q["grid_points"], zoom, float(pl["steady_after"]), source, dict(v["variant"]),
+        mpc_gains_file)
 
 
 def load_spec(path: str | Path) -> ExperimentSpec:

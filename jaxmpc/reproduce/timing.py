@@ -38,7 +38,8 @@ def time_us(fn, args, calls: int, warmup: int) -> tuple[float, float]:
 
 
 def control_step_functions(gains_pos: dict | None = None, Hp_vel: float = 11.0,
-                           Hp_pos: float = 14.0, dtype=jnp.float32, fk_iterations: int = 3):
+                           Hp_pos: float = 14.0, dtype=jnp.float32,
+                           fk_iterations: int = cable_robot.CLOSED_LOOP_FK_ITERATIONS):
     """Single-robot, single-step control functions and their arguments.
 
     Returns {name: (fn, args)} for "pid", "pd", "velocity_mpc" and

@@ -224,15 +224,30 @@ def _initial(s: dict, problem: S.Problem):
     path = s.get("before")
     if cfg.controller == "pid":
         if path is not None and path.exists():
-            g = read_gains(path, cfg.n_joints, ignore_unknown=True)
-            group = {k: getattr(g, k) for k in ("derivative", "anti_windup")
-                     if getattr(g, k) is not None}
-            return ({k: np.asarray(v).tolist() for k, v in g.pid.items()}, group,
-                    f"{path.parent.name}/{path.name}")
+            params, group = candidate_from_gains(cfg, read_gains(path, cfg.n_joints,
+                                                                 ignore_unknown=True))
+            return params, group, f"{path.parent.name}/{path.name}"
         kp, ki, kd = ro.STARTING_GAINS[(cfg.plant, cfg.task)]
         return dict(kp=kp, ki=ki, kd=kd, tau_f=0.0, kb=0.0), {}, "STARTING_GAINS"
     sc = ro.default_scenario(cfg)
     return dict(hp=float(sc.mpc.Hp)), {}, "paper H_p, closed form, linear, prediction"
+
+
+def candidate_from_gains(cfg, gains) -> tuple[dict, dict]:
+    """(params, static group) of a gains file, as `search` names them: the inverse
+    of the gains table `write_result` writes (PID kp..kb and its modes; MPC hp, lam
+    and its H_c, reference and d-estimator)."""
+    if cfg.controller == "pid":
+        group = {k: getattr(gains, k) for k in ("derivative", "anti_windup")
+                 if getattr(gains, k) is not None}
+        return {k: np.asarray(v).tolist() for k, v in gains.pid.items()}, group
+    m = gains.mpc
+    group = {k: m[k] for k in ("reference", "disturbance") if k in m}
+    group["Hc"] = m.get("Hc")
+    params = {"hp": float(m.get("Hp_real", m["Hp"]))}
+    if group["Hc"] is not None:
+        params["lam"] = float(m.get("lam", 0.0))
+    return params, group
 
 
 def _toml_params(cfg, group, params, fixed):
@@ -420,5 +435,5 @@ def same_result(a, b, rtol: float = 0.0) -> bool:
     return bool(ok)
 
 
-__all__ = ["REPRO_RTOL", "build_problem", "has_search", "load_search_spec", "run_search_spec",
+__all__ = ["REPRO_RTOL", "build_problem", "candidate_from_gains", "has_search", "load_search_spec", "run_search_spec",
            "same_result", "write_result"]

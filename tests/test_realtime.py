@@ -1,0 +1,55 @@
+"""jaxmpc.realtime: the deployable AOT step is the closed loop's position MPC.
+
+Reference: `rollout` (position MPC, law (30), linear reference, d from the model's
+prediction) on the same plant, unquantised, float64. The AOT step is driven in a Python
+loop by the true plant, exactly as a 500 Hz driver would drive it."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxmpc import cable_robot, realtime
+from jaxmpc import rollout as ro
+
+STEPS = 150  # 0.3 s of the move: the reference, FK and the law all change
+
+
+@pytest.fixture(scope="module")
+def x64():
+    with jax.enable_x64(True):
+        yield
+
+
+@pytest.mark.parametrize("impl", ["array", "unrolled"])
+def test_aot_step_drives_the_plant_like_rollout(x64, impl):
+    cfg = ro.LoopConfig(plant="cable_robot", task="position", controller="mpc",
+                        duration=STEPS * 2e-3, quantize=False, traces=True)
+    sc = ro.default_scenario(cfg, Hp=14.0)
+    traces = jax.jit(lambda s: ro.rollout(cfg, s))(sc).traces
+    ref = ro.joint_reference(cfg, sc.model, sc.reference)
+    p = sc.plant
+    step, state = realtime.compiled_position_step(p, 14.0, sc.reference.start, impl=impl)
+    assert isinstance(step, jax.stages.Compiled)
+    plant = ro.plant_functions(cfg)
+    plant_step = jax.jit(lambda s, u: plant.step(p, s, p.torque_constant * u, cfg.Ts))
+    x = plant.initial_state(p, sc.reference)
+    us = []
+    for k in range(STEPS):
+        theta = plant.joints(p, x)[0]
+        r, dr = ref.pos[k + 1], ref.pos[k + 1] - ref.pos[k]
+        u, state = step(state, jnp.concatenate([theta, r, dr]))
+        us.append(np.asarray(u))
+        x = plant_step(x, u)
+    # 1e-8 A of ~1 A: FK residuals (~1e-11 rad after 2 iterations) and the array vs
+    # scalar-kernel round-off, amplified by the law's 1/T_s^2 gains over 150 steps.
+    np.testing.assert_allclose(np.array(us), np.asarray(traces.u), rtol=0, atol=1e-8)
+
+
+def test_default_fk_iterations_is_the_measured_choice():
+    assert ro.LoopConfig().fk_iterations == cable_robot.CLOSED_LOOP_FK_ITERATIONS == 2
+
+
+def test_bad_impl_is_refused_by_name():
+    with pytest.raises(ValueError, match="impl"):
+        realtime.position_step_fn(cable_robot.default_params(), 14.0, impl="fast")
