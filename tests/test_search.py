@@ -218,6 +218,21 @@ def _shipped():
     return out
 
 
+# Shipped files whose window ends outside the settling band, and why that is not a loss
+# window cut short in the controller's favour: the error is a steady offset that the loss
+# keeps counting (a longer window only raises this controller's loss).
+STEADY_OFFSET = {
+    "tuned_mpc_robot_velocity.toml": "law (19)'s one-step d has no integral action: under the "
+    "unmodelled 0.2 kg payload the joint-rate error stays at ~1.2 rad/s (docs/issue12.md)",
+}
+
+
+def test_every_task_has_both_controllers_tuned():
+    installed = {g.name for _, g in _shipped() if g.exists()}
+    for task in ("pendulum_velocity", "robot_position", "robot_velocity"):
+        assert {f"tuned_pid_{task}.toml", f"tuned_mpc_{task}.toml"} <= installed, task
+
+
 @pytest.mark.parametrize("spec, gains", _shipped(), ids=lambda p: Path(p).name)
 def test_shipped_gains_satisfy_constraints(spec, gains):
     """Every shipped tuned file records rho < 1 - margin, tension above the floor
@@ -236,21 +251,20 @@ def test_shipped_gains_satisfy_constraints(spec, gains):
     # The window ends after the transient: the error at the end is inside the settling
     # band. (`settled_at_window_end` also asks the true speed to be below 0.5 rad/s; the
     # robot position PID ends in a quantisation limit cycle of ~1 mrad at up to 0.66
-    # rad/s, recorded as settled = false: see docs/issue12.md.)
-    assert meta["criterion"]["end_error"] <= (0.02 if meta["task"] == "position" else 0.5)
+    # rad/s, recorded as settled = false: see docs/issue12.md.) The one known exception
+    # is named, with its reason, in STEADY_OFFSET.
+    band = 0.02 if meta["task"] == "position" else 0.5
+    if gains.name in STEADY_OFFSET:
+        assert meta["criterion"]["end_error"] > band, f"{gains.name} settles now: drop the exception"
+    else:
+        assert meta["criterion"]["end_error"] <= band
     read_gains(gains)  # the one gains reader accepts it
     if meta["plant"] == "cable_robot" and not os.environ.get("JAXMPC_SLOW"):
         return
     s = search_run.load_search_spec(spec)
     prob, _ = search_run.build_problem(s)
-    ctrl = tree.get("pid") or tree["mpc"]
-    if "pid" in tree:
-        group = {"derivative": ctrl["derivative"], "anti_windup": ctrl["anti_windup"]}
-        params = {k: ctrl[k] for k in ("kp", "ki", "kd", "tau_f", "kb")}
-    else:
-        group = {"reference": ctrl["reference"], "disturbance": ctrl["disturbance"],
-                 "Hc": ctrl.get("Hc")}
-        params = {"hp": ctrl["Hp"]} | ({"lam": ctrl["lam"]} if ctrl.get("Hc") else {})
+    params, group = search_run.candidate_from_gains(
+        prob.cfg, read_gains(gains, prob.cfg.n_joints, ignore_unknown=True))
     ch = S.check(prob, group, params)
     assert ch.rho <= c["rho_max"] and not np.any(ch.diverged)
     assert ch.end_error == pytest.approx(meta["criterion"]["end_error"], rel=0.5, abs=2e-3)
