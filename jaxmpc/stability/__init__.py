@@ -58,7 +58,19 @@ while a stable loop with mismatch reaches errors of up to 0.37 rad on its way
 to its steady offset, so no error bound
 separates the two. A run is therefore observed unstable when it diverged or when
 its current sat at the limit in at least 10 % of the steps of its second
-half. Confusion tables for both witnesses are written.
+half. Confusion tables for both witnesses are written. With a kick
+(`ValidationConfig.kick`, `--kick`, robot only) the hold starts a small
+distance off its pose instead, without noise, and `growth_rate` reads the
+per-step growth of the free response from the rollout's joint angles: a
+number to set beside rho, not only its side of 1.
+
+Plant axes. A variant may change the truth (payload.mass, plant.<field>), not
+only the model. The operating point is built from the varied truth: the
+plant's rest state and the holding current (payload weight included) that
+preloads the PID's integrator and the MPC's last current. The PID's nominal
+point is then an exact fixed point; the MPC's is not under an unmodelled
+payload (its model gravity is short), so `sweeps/stability_robot_plant.toml`
+linearises at the Newton fixed point, the offset hold.
 
 Example:
     $ jaxmpc stability sweeps/stability_robot.toml               # map only
@@ -79,12 +91,14 @@ from jaxmpc.stability.points import OperatingPoint
 from jaxmpc.stability.run import add_stability_arguments, main_stability, map_summary
 from jaxmpc.stability.spec import (FIXED_POINTS, StabilityConfig, ValidationConfig,
                                    load_stability_spec)
-from jaxmpc.stability.validate import agreement_table, confusion, hold_reference, validate
+from jaxmpc.stability.validate import (agreement_table, confusion, growth_rate, growth_table,
+                                       hold_reference, validate)
 
 __all__ = [
     "FIXED_POINTS", "Linearisation", "OperatingPoint", "StabilityConfig", "ValidationConfig",
     "add_stability_arguments", "agreement_table", "confusion", "controller_fields",
-    "eigenvalues", "from_tangent", "hold_reference", "linearise", "load_stability_spec",
+    "eigenvalues", "from_tangent", "growth_rate", "growth_table", "hold_reference",
+    "linearise", "load_stability_spec",
     "main_stability", "map_axes", "map_summary", "one_step_map", "operating_point",
     "plot_map", "quat_log_local", "quat_retract", "spectral_radius", "stability_map",
     "to_tangent", "validate",

@@ -39,6 +39,19 @@ def row_columns(spec: sweep.SweepSpec, job: sweep.Job) -> dict[str, np.ndarray]:
     return cols
 
 
+def compile_lowered(lowered, fast: bool):
+    """`lowered.compile()`; with `fast` on a CPU, with `jaxmpc.reproduce.FAST_COMPILE`
+    (`StabilityConfig.fast_compile`; the default options where XLA refuses them)."""
+    if fast and jax.default_backend() == "cpu":
+        from jaxmpc.reproduce.experiments import FAST_COMPILE
+
+        try:
+            return lowered.compile(FAST_COMPILE)
+        except Exception:  # noqa: BLE001 - an XLA without these options
+            pass
+    return lowered.compile()
+
+
 def group_key(job: sweep.Job, *extra) -> tuple:
     """The compiled function a job runs on: one per controller and static group."""
     return (*extra, job.controller, tuple(job.static.items()))
@@ -84,7 +97,8 @@ def stability_map(spec: sweep.SweepSpec, scfg: StabilityConfig = StabilityConfig
             lowered[key] = fn.lower(sweep.chunk_values(spec, job.padded(chunk)))
     workers = max(1, min(len(lowered), compile_workers or os.cpu_count() or 1))
     with ThreadPoolExecutor(workers) as pool:
-        fns = dict(zip(lowered, pool.map(lambda low: low.compile(), lowered.values())))
+        fns = dict(zip(lowered, pool.map(lambda low: compile_lowered(low, scfg.fast_compile),
+                                         lowered.values())))
     timing["compile_s"] = time.perf_counter() - t
     frames = []
     for job in planned:
@@ -113,4 +127,4 @@ def stability_map(spec: sweep.SweepSpec, scfg: StabilityConfig = StabilityConfig
     return pd.concat(frames, ignore_index=True), timing
 
 
-__all__ = ["group_key", "jobs", "row_columns", "stability_map"]
+__all__ = ["compile_lowered", "group_key", "jobs", "row_columns", "stability_map"]

@@ -50,8 +50,10 @@ class PlantPoint(NamedTuple):
       default_speed: the operating speed when none is given [rad/s]; None: the
         plant is only linearised at a held pose (speed 0).
       point: (cfg, sc, controller, speed, phase) -> OperatingPoint.
-      hold_reference: (reference, speed) -> the operating point as a rollout
-        reference.
+      hold_reference: (reference, speed, kick) -> the operating point as a
+        rollout reference; kick > 0 [m] (robot only) starts the plant that far
+        off the held pose, the reference stepping back to it in the first
+        period (`ValidationConfig.kick`).
     """
 
     default_speed: float | None
@@ -98,16 +100,35 @@ def _robot_point(cfg, sc, controller, speed, phase) -> OperatingPoint:
     return OperatingPoint(state, state, target)
 
 
-def _pendulum_hold(reference, speed):
+def _pendulum_hold(reference, speed, kick=0.0):
+    if kick:
+        raise ValueError("kick: the pendulum's operating point is a constant speed, not a "
+                         "held pose; use kick = 0")
     steps = jnp.full((1,), speed, reference.velocity_steps.dtype)
     return dataclasses.replace(reference, velocity_steps=steps)
 
 
+KICK_DIRECTION = (1.0, 2.0, 3.0)
+"""The direction of a robot hold's kick (normalised): oblique, so that it
+excites the platform's modes in every axis, the dominant one included."""
+KICK_STEP = 1e-6
+"""The kicked reference's move time [s]: far below T_s, so that the reference
+is start + kick at t_0 and the held pose from t_1 on, with zero velocity."""
+
+
+def _robot_hold(reference, speed, kick=0.0):
+    del speed
+    if not kick:
+        return dataclasses.replace(reference, end=reference.start)
+    dtype = reference.start.dtype
+    d = jnp.asarray(KICK_DIRECTION, dtype)
+    return dataclasses.replace(reference, start=reference.start + kick * d / jnp.linalg.norm(d),
+                               end=reference.start, duration=jnp.asarray(KICK_STEP, dtype))
+
+
 POINTS = {
     "pendulum": PlantPoint(4.0, _pendulum_point, _pendulum_hold),
-    "cable_robot": PlantPoint(None, _robot_point,
-                              lambda reference, speed: dataclasses.replace(
-                                  reference, end=reference.start)),
+    "cable_robot": PlantPoint(None, _robot_point, _robot_hold),
 }
 
 
@@ -118,4 +139,4 @@ def get(plant: str) -> PlantPoint:
     return POINTS[plant]
 
 
-__all__ = ["POINTS", "OperatingPoint", "PlantPoint", "get"]
+__all__ = ["KICK_DIRECTION", "KICK_STEP", "POINTS", "OperatingPoint", "PlantPoint", "get"]

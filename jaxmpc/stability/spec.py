@@ -2,10 +2,10 @@
 
 A stability spec is a sweep spec (`jaxmpc.sweep`) with an optional table:
 
-    [stability]  speed, phase, fixed_point, newton_iterations, drop, jacobian
-                 (StabilityConfig); validate_mode, validate_duration,
+    [stability]  speed, phase, fixed_point, newton_iterations, drop, jacobian,
+                 fast_compile (StabilityConfig); validate_mode, validate_duration,
                  validate_noise_std, validate_error_bound, validate_quantize,
-                 validate_saturation_fraction (ValidationConfig)
+                 validate_saturation_fraction, validate_kick (ValidationConfig)
 
 Every field is typed and ranged through `jaxmpc.io.schema`, so a bad value fails
 before anything compiles, as "<file>: stability.<field>: got ...; expected ...".
@@ -45,6 +45,13 @@ class StabilityConfig:
       jacobian: "jacfwd" (`jax.jacfwd`: the tangent basis vmapped) or "map"
         (the same jvp columns one at a time through `lax.map`; equal to
         rounding, less memory, slower under a vmap over variants).
+      fast_compile: compile the map's and the check's functions on a CPU with
+        `jaxmpc.reproduce.FAST_COMPILE` (XLA's backend optimisation off, no
+        fusion emitters; the options of `jaxmpc reproduce --fast`). With jax
+        0.10.2 the default options turn the robot MPC's Jacobian into an
+        executable that runs for over 10 minutes for 2 variants (one loop
+        fusion dominates); with these it runs in milliseconds. Results agree
+        to rounding (a different summation order).
     """
 
     speed: float | None = None
@@ -53,6 +60,7 @@ class StabilityConfig:
     newton_iterations: int = 3
     drop: int | None = None
     jacobian: str = "jacfwd"
+    fast_compile: bool = False
 
     def __post_init__(self):
         if self.fixed_point not in FIXED_POINTS:
@@ -113,6 +121,14 @@ class ValidationConfig:
         observed unstable, like a diverged one: saturation bounds an unstable
         loop into a limit cycle inside any useful error bound, while a stable
         loop only touches the limit on rare noise peaks.
+      kick: a deterministic perturbation of a hold [m] (robot only; 0: none):
+        the platform starts `kick` metres off the start pose (along a fixed
+        oblique direction) and the reference steps back to the start pose in
+        the first period, so the run is the loop's free response from a small
+        perturbation; its per-step growth rate is reported (`growth`, compared
+        with rho; the quantised runs report none: the encoder's counts swamp
+        a small kick). Use it with noise_std = 0, and in float64 for a kick
+        of ~1e-8 m (float32 rounds the joint angles at ~1e-5 rad).
     """
 
     mode: str = "hold"
@@ -121,10 +137,15 @@ class ValidationConfig:
     error_bound: float | None = None
     quantize: tuple = (False, True)
     saturation_fraction: float = 0.1
+    kick: float = 0.0
 
     def __post_init__(self):
         if self.mode not in VALIDATION_MODES:
             raise ValueError(f"mode: got {self.mode!r}; expected one of {VALIDATION_MODES}")
+        if self.kick < 0:
+            raise ValueError(f"kick: got {self.kick!r}; expected >= 0 [m]")
+        if self.kick and self.mode != "hold":
+            raise ValueError("kick: perturbs a hold; use it with mode 'hold'")
 
 
 SCHEMA = Table({
@@ -134,12 +155,14 @@ SCHEMA = Table({
     "newton_iterations": Number(0, 100, integer=True, default=None),
     "drop": Number(0, 10_000, integer=True, default=None),
     "jacobian": Choice(JACOBIANS, default=None),
+    "fast_compile": Flag(default=None),
     "validate_mode": Choice(("none",) + VALIDATION_MODES, default=None),
     "validate_duration": Number(0.0, 1e4, lo_open=True, unit="s", default=None),
     "validate_noise_std": Number(0.0, 1.0, unit="rad", default=None),
     "validate_error_bound": Number(0.0, None, lo_open=True, default=None),
     "validate_quantize": ListOf(Flag(), max_len=2, unique=True, default=None),
     "validate_saturation_fraction": Number(0.0, 1.0, lo_open=True, default=None),
+    "validate_kick": Number(0.0, 0.01, unit="m", default=None),
 }, default={})
 """The `[stability]` table (absent fields: the dataclasses' defaults)."""
 
@@ -166,13 +189,14 @@ def load_stability_spec(path: str | Path) -> tuple[sweep.SweepSpec, dict]:
 def settings(given: dict, **overrides) -> tuple[StabilityConfig, str, dict]:
     """(StabilityConfig, validation mode, ValidationConfig fields) from the fields
     of a `[stability]` table, with command-line `overrides` (None: not given):
-    speed, fixed_point, validate (the mode), duration, noise_std, error_bound."""
+    speed, fixed_point, fast_compile, validate (the mode), duration, noise_std,
+    error_bound, kick."""
     skw = {k: v for k, v in given.items() if not k.startswith("validate_")}
     vkw = {k[len("validate_"):]: v for k, v in given.items() if k.startswith("validate_")}
-    for key in ("speed", "fixed_point"):
+    for key in ("speed", "fixed_point", "fast_compile"):
         if overrides.get(key) is not None:
             skw[key] = overrides[key]
-    for key in ("duration", "noise_std", "error_bound"):
+    for key in ("duration", "noise_std", "error_bound", "kick"):
         if overrides.get(key) is not None:
             vkw[key] = overrides[key]
     mode = vkw.pop("mode", "none")
