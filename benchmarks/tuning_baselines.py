@@ -1,8 +1,8 @@
 """The project's tuner against standard baselines, at the same loss and the same
 number of closed-loop evaluations (issue 12, part A).
 
-For every tuning problem (pendulum velocity PID and MPC, robot position PID and
-MPC; built from the shipped search specs `sweeps/tune_*.toml`, so every method
+For every tuning problem (pendulum velocity PID and MPC, robot position and
+velocity PID and MPC; built from the shipped search specs `sweeps/tune_*.toml`, so every method
 sees the spec's variants, criterion, ranges, static groups and constraints):
 
   * tuner:   `jaxmpc.tuning.search.search` (Sobol screening of every static group,
@@ -95,6 +95,11 @@ PROBLEMS = {
     "robot_mpc": ("sweeps/tune_robot_position_mpc.toml",
                   dict(duration=1.5, budget=dict(n_screen=256, top_k=2, steps=5,
                                                  local_screen=64))),
+    "robot_velocity_pid": ("sweeps/tune_robot_velocity.toml",
+                           dict(duration=1.5, budget=dict(n_screen=256, top_k=2, steps=5))),
+    "robot_velocity_mpc": ("sweeps/tune_robot_velocity_mpc.toml",
+                           dict(duration=1.5, budget=dict(n_screen=256, top_k=2, steps=5,
+                                                          local_screen=64))),
 }
 
 
