@@ -44,7 +44,9 @@ duration = 0.5
 [parameters]
 tune = ["kp", "ki"]
 [variants]
-payload = [0.0, 0.05]
+seed = 0
+[variants.grid]
+"payload.mass" = [0.0, 0.05]
 [optimizer]
 steps = 3
 starts = 2
@@ -106,8 +108,8 @@ def main() -> None:
             times = []
             for label in ("first", "second"):
                 t, rc, tail = run(cmds[name], str(cache))
-                if rc:
-                    print(f"{name} ({label}) failed, rc {rc}:\n{tail}")
+                if rc:  # a failed command's time is not a compile-cache figure
+                    raise SystemExit(f"{name} ({label}) failed, rc {rc}:\n{tail}")
                 times.append(t)
                 print(f"  {name} {label}: {t:.1f} s", flush=True)
             n_files = sum(1 for _ in cache.rglob("*") if _.is_file())
@@ -115,6 +117,8 @@ def main() -> None:
             nocache = float("nan")
             if not args.skip_nocache:
                 nocache, rc, tail = run(cmds[name], str(cache), ["--no-cache"])
+                if rc:
+                    raise SystemExit(f"{name} (--no-cache) failed, rc {rc}:\n{tail}")
                 print(f"  {name} --no-cache: {nocache:.1f} s", flush=True)
             rows.append((name, times[0], times[1], nocache, n_files, size))
     print()
