@@ -434,6 +434,7 @@ def default_scenario(
     plant: Any = None,
     model: Any = None,
     Hp: float | None = None,
+    lam: float | None = None,
     gains: pid.PIDGains | None = None,
     counts_per_rev: float | None = None,
     noise_std: float = 0.0,
@@ -443,7 +444,7 @@ def default_scenario(
 
     Defaults: the plant's default parameters for both truth and model, the
     paper's horizon for the task (pendulum 4; robot 11 velocity / 14 position),
-    Q = I and lam = 0, `STARTING_GAINS`, the plant's encoder resolution and no
+    Q = I and lam = 0 (`lam`: lam * I [1/A^2]), `STARTING_GAINS`, the plant's encoder resolution and no
     noise.
     """
     defaults, reference = cfg.kind.defaults()
@@ -459,7 +460,7 @@ def default_scenario(
     counts = plant.encoder_counts_per_rev if counts_per_rev is None else counts_per_rev
     mpc_params = control.MPCParams(
         jnp.asarray(paper_hp if Hp is None else Hp, dtype), jnp.eye(n, dtype=dtype),
-        jnp.zeros((n, n), dtype))
+        (0.0 if lam is None else lam) * jnp.eye(n, dtype=dtype))
     return Scenario(plant, model, reference, mpc_params, gains,
                     SensorParams(jnp.asarray(counts, dtype), jnp.asarray(noise_std, dtype)),
                     jax.random.PRNGKey(seed))

@@ -215,7 +215,6 @@ def _terms_kernel_jvp(primals, tangents):
     return _terms_kernel(*primals), tangent
 
 
-
 def forward_kinematics_reference(p: CableRobotParams, theta, position_guess, quat_guess,
                                   iterations: int = 4):
     """`forward_kinematics` with jnp arrays (the test oracle and the old path)."""

@@ -33,26 +33,16 @@ import numpy as np
 
 from jaxmpc import pid, variants
 from jaxmpc import rollout as ro
+from jaxmpc.core.compile import FAST_COMPILE, compile_lowered
 from jaxmpc.core.pytree import take
 from jaxmpc.io.gains import read_gains
 from jaxmpc.io.schema import SpecError
 from jaxmpc.reproduce.spec import ExperimentSpec, GridSpec
 
-FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_cpu_use_fusion_emitters": False}
-"""Quick mode compiles with XLA's CPU optimisation off (about 6x faster to compile
-the robot loop, same results to ~1e-5 relative); the full run and every timing of
-the full run use the default compiler options."""
-
-
 def compile_jit(fn, *args, fast: bool):
-    """`jax.jit(fn)` compiled for `args`; with `fast` on a CPU, with FAST_COMPILE."""
-    lowered = jax.jit(fn).lower(*args)
-    if fast and jax.default_backend() == "cpu":
-        try:
-            return lowered.compile(FAST_COMPILE)
-        except Exception:  # noqa: BLE001 - an XLA without these options: default build
-            pass
-    return lowered.compile()
+    """`jax.jit(fn)` compiled for `args`; with `fast` on a CPU, with FAST_COMPILE
+    (quick mode: the full run and every timing of it use the default options)."""
+    return compile_lowered(jax.jit(fn).lower(*args), fast)
 
 
 def to_numpy(tree):
@@ -99,11 +89,8 @@ def scenario(spec: ExperimentSpec, cfg: ro.LoopConfig, mpc: dict | None = None) 
     table's H_p and lambda) and encoder, changed by the spec's [variant] axis values
     (`jaxmpc.variants.apply`)."""
     mpc = mpc or {}
-    base = ro.default_scenario(cfg, Hp=mpc.get("Hp", spec.Hp), counts_per_rev=spec.counts_per_rev,
-                               seed=spec.seed)
-    if "lam" in mpc:
-        lam = mpc["lam"] * jnp.eye(cfg.n_joints, dtype=base.model.mass.dtype)
-        base = base._replace(mpc=base.mpc._replace(lam=lam))
+    base = ro.default_scenario(cfg, Hp=mpc.get("Hp", spec.Hp), lam=mpc.get("lam"),
+                               counts_per_rev=spec.counts_per_rev, seed=spec.seed)
     if not spec.variant:
         return base
     dtype = base.plant.mass.dtype

@@ -16,6 +16,7 @@ import jax
 import numpy as np
 
 from jaxmpc import sweep
+from jaxmpc.core.compile import compile_lowered
 from jaxmpc.stability.linear import linearise, spectral_radius
 from jaxmpc.stability.spec import StabilityConfig
 
@@ -37,19 +38,6 @@ def row_columns(spec: sweep.SweepSpec, job: sweep.Job) -> dict[str, np.ndarray]:
     cols.update({a: table[a] for a in list(spec.grid) + list(spec.random)})
     cols["controller"] = np.full(len(rows), job.controller, dtype=object)
     return cols
-
-
-def compile_lowered(lowered, fast: bool):
-    """`lowered.compile()`; with `fast` on a CPU, with `jaxmpc.reproduce.FAST_COMPILE`
-    (`StabilityConfig.fast_compile`; the default options where XLA refuses them)."""
-    if fast and jax.default_backend() == "cpu":
-        from jaxmpc.reproduce.experiments import FAST_COMPILE
-
-        try:
-            return lowered.compile(FAST_COMPILE)
-        except Exception:  # noqa: BLE001 - an XLA without these options
-            pass
-    return lowered.compile()
 
 
 def group_key(job: sweep.Job, *extra) -> tuple:
@@ -127,4 +115,4 @@ def stability_map(spec: sweep.SweepSpec, scfg: StabilityConfig = StabilityConfig
     return pd.concat(frames, ignore_index=True), timing
 
 
-__all__ = ["compile_lowered", "group_key", "jobs", "row_columns", "stability_map"]
+__all__ = ["group_key", "jobs", "row_columns", "stability_map"]

@@ -46,7 +46,7 @@ class StabilityConfig:
         (the same jvp columns one at a time through `lax.map`; equal to
         rounding, less memory, slower under a vmap over variants).
       fast_compile: compile the map's and the check's functions on a CPU with
-        `jaxmpc.reproduce.FAST_COMPILE` (XLA's backend optimisation off, no
+        `jaxmpc.core.compile.FAST_COMPILE` (XLA's backend optimisation off, no
         fusion emitters; the options of `jaxmpc reproduce --fast`). With jax
         0.10.2 the default options turn the robot MPC's Jacobian into an
         executable that runs for over 10 minutes for 2 variants (one loop

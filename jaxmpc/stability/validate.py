@@ -15,7 +15,8 @@ import numpy as np
 from jaxmpc import rollout as ro
 from jaxmpc import sweep
 from jaxmpc.stability import points
-from jaxmpc.stability.map import compile_lowered, group_key, jobs, row_columns
+from jaxmpc.core.compile import compile_lowered
+from jaxmpc.stability.map import group_key, jobs, row_columns
 from jaxmpc.stability.spec import StabilityConfig, ValidationConfig
 
 

@@ -176,11 +176,8 @@ def base_scenario(spec: SweepSpec, cfg: ro.LoopConfig) -> ro.Scenario:
     dtype = jnp.result_type(float)
     gains = None if spec.pid is None else spec.pid.pid_gains(dtype)
     mpc = spec.mpc.mpc if spec.mpc is not None else {}
-    base = ro.default_scenario(cfg, gains=gains, Hp=mpc.get("Hp"), seed=spec.seed)
-    if "lam" in mpc:
-        lam = mpc["lam"] * jnp.eye(cfg.n_joints, dtype=dtype)
-        base = base._replace(mpc=base.mpc._replace(lam=lam))
-    return base
+    return ro.default_scenario(cfg, gains=gains, Hp=mpc.get("Hp"), lam=mpc.get("lam"),
+                               seed=spec.seed)
 
 
 def build_scenario(spec: SweepSpec, cfg: ro.LoopConfig, base: ro.Scenario,

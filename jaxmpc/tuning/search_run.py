@@ -237,13 +237,11 @@ def candidate_from_gains(cfg, gains) -> tuple[dict, dict]:
     """(params, static group) of a gains file, as `search` names them: the inverse
     of the gains table `write_result` writes (PID kp..kb and its modes; MPC hp, lam
     and its H_c, reference and d-estimator)."""
+    group = dict(gains.loop_modes)
     if cfg.controller == "pid":
-        group = {k: getattr(gains, k) for k in ("derivative", "anti_windup")
-                 if getattr(gains, k) is not None}
         return {k: np.asarray(v).tolist() for k, v in gains.pid.items()}, group
     m = gains.mpc
-    group = {k: m[k] for k in ("reference", "disturbance") if k in m}
-    group["Hc"] = m.get("Hc")
+    group.setdefault("Hc", None)  # no Hc: the closed forms
     params = {"hp": float(m.get("Hp_real", m["Hp"]))}
     if group["Hc"] is not None:
         params["lam"] = float(m.get("lam", 0.0))
@@ -435,5 +433,5 @@ def same_result(a, b, rtol: float = 0.0) -> bool:
     return bool(ok)
 
 
-__all__ = ["REPRO_RTOL", "build_problem", "candidate_from_gains", "has_search", "load_search_spec", "run_search_spec",
-           "same_result", "write_result"]
+__all__ = ["REPRO_RTOL", "build_problem", "candidate_from_gains", "has_search",
+           "load_search_spec", "run_search_spec", "same_result", "write_result"]
