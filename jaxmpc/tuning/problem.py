@@ -87,9 +87,9 @@ class Budget:
         objective) are refined.
       steps: gradient steps per refinement.
       learning_rate, clip_norm, schedule: the optimiser's (Adam on log-gains).
-      local_screen: candidates of the local (shrunk-box) re-screening used for
-        parameters without a gradient (0 = none); `local_factor` the box's
-        width relative to the full range.
+      local_screen: candidates of the local (shrunk-box) re-screening of every
+        refined group, before its gradient steps (0 = none); `local_factor`
+        the box's width relative to the full range.
       rho_check: "all" (rho of every screened candidate) or an integer: rho
         only for that many best candidates by loss.
     """

@@ -20,14 +20,16 @@ the global picture, then refines:
   2. Feasibility (`jaxmpc.constraints`): rho <= 1 - margin, min tension >=
      floor, no divergence, on every tuning variant. Infeasible candidates are
      discarded.
-  3. Refinement. The best `top_k` feasible points of the best `refine_groups`
-     groups start `jaxmpc.tuning.tune` (multi-start from those points; PID
-     per joint from the shared point; MPC the real H_p of the closed-form
-     linear law), with the constraints as a rejection test in every step.
-     Parameters the gradient cannot reach (an integer H_p under the preview
-     or the general law, whose horizon is a mask; lambda) are refined by a
-     second, local Sobol screening of the same number of rollouts in a box
-     shrunk around the best point.
+  3. Refinement, coarse to fine, in the best `refine_groups` groups. First a
+     local Sobol screening (`local_screen` points) of every active parameter
+     in a box shrunk around the group's best screened point: it finds the
+     best of the basin, including what the gradient cannot move (an integer
+     H_p under the preview or the general law, whose horizon is a mask;
+     lambda) and the narrow feasible band where rho nearly binds. Then the
+     best `top_k` feasible points of both screenings start
+     `jaxmpc.tuning.tune` (multi-start; PID per joint from the shared point;
+     MPC the real H_p of the closed-form linear law), with the constraints as
+     a rejection test in every step.
   4. The result is the best feasible point evaluated anywhere (screen or
      refine), re-checked at the end (`check`): loss, rho, min tension,
      divergence, and whether the loss window ends after the plant has settled.
@@ -195,6 +197,23 @@ def _refine_gradient(problem: Problem, group: dict, starts: list[dict], budget: 
     return out, info
 
 
+
+def _local_screen(problem: Problem, group: dict, names: tuple, centre: dict, budget: Budget,
+                  seed: int) -> ScreenResult:
+    """A second Sobol screening (`budget.local_screen` points) of every active
+    parameter in a box `budget.local_factor` times the range's width (log
+    scale where the range is) around `centre`, the group's best screened point.
+    The global screen finds the basin; this finds the best of it, including
+    what the gradient cannot move (lambda, an integer H_p) and the narrow
+    feasible band where rho nearly binds."""
+    cfg = problem.group_cfg(group)
+    space = {k: problem.space[k].shrink(centre[k], budget.local_factor) for k in names}
+    loc = sobol(space, names, budget.local_screen, seed + 1000, hp_is_integer(cfg))
+    if hp_is_integer(cfg):
+        loc = dedupe(loc)
+    return screen(problem, group, loc, rho=True)
+
+
 CHECK_STOP = 1.2
 MAX_CHECKS = 4
 
@@ -267,6 +286,25 @@ def search(problem: Problem, budget: Budget = Budget(), *, seed: int = 0,
         order = [i for i in np.argsort(np.where(sr.feasible, sr.objective, np.inf), kind="stable")
                  if sr.feasible[i]][:budget.top_k]
         starts = [_scalar_params(sr, i) for i in order]
+        names = active_params(problem, group)
+        if budget.local_screen:
+            lr = _local_screen(problem, group, names, starts[0], budget, seed)
+            rollouts += lr.objective.shape[0] * problem.n_variants
+            wall += lr.wall_s
+            comp += lr.compile_s
+            lobj = np.where(lr.feasible, lr.objective, np.inf)
+            ib = int(np.argmin(lobj))
+            if np.isfinite(lobj[ib]):
+                refined.append(Candidate(group, _scalar_params(lr, ib), float(lobj[ib]),
+                                         float(lr.rho[ib]), float(np.min(lr.min_tension[ib])),
+                                         "local screen"))
+            # The gradient starts from the best top_k of both screenings.
+            pooled = [(float(o), _scalar_params(x, i)) for x in (sr, lr)
+                      for i, o in enumerate(np.where(x.feasible, x.objective, np.inf))
+                      if np.isfinite(o)]
+            starts = [p for _, p in sorted(pooled, key=lambda t: t[0])[:budget.top_k]]
+            log(f"  local screen {r['group']} ({lr.objective.shape[0]} candidates): "
+                f"{lobj[ib]:.6g}; {lr.wall_s:.1f} s + {lr.compile_s:.1f} s compile")
         grad_ok = cfg.controller == "pid" or not hp_is_integer(cfg)
         if grad_ok and budget.steps > 0:
             cands, info = _refine_gradient(problem, group, starts, budget, dtype)
@@ -280,32 +318,6 @@ def search(problem: Problem, budget: Budget = Budget(), *, seed: int = 0,
                 f"{', '.join(f'{v:.4g}' for v in info['start_values'])}; "
                 f"{info['infeasible_steps']} infeasible, {info['rejected_steps']} rejected steps); "
                 f"{info['refine_wall_s']:.1f} s + {info['refine_compile_s']:.1f} s compile")
-        names = active_params(problem, group)
-        no_grad = [k for k in names if k == "lam" or (k == "hp" and hp_is_integer(cfg))]
-        if budget.local_screen and no_grad and cfg.controller == "mpc":
-            # A local Sobol re-screening around the best point, for what the gradient
-            # cannot reach (lambda; an integer H_p): the same rollouts budget for MPC.
-            c0 = starts[0]
-            space = {k: (problem.space[k].shrink(c0[k], budget.local_factor) if k in no_grad
-                         else problem.space[k]) for k in names}
-            loc = sobol(space, no_grad, budget.local_screen, seed + 1000,
-                        hp_is_integer(cfg))
-            for k in names:
-                if k not in no_grad:
-                    loc[k] = np.full(len(next(iter(loc.values()))), c0[k])
-            loc = dedupe(loc)
-            lr = screen(problem, group, loc, rho=True)
-            rollouts += lr.objective.shape[0] * problem.n_variants
-            wall += lr.wall_s
-            comp += lr.compile_s
-            obj = np.where(lr.feasible, lr.objective, np.inf)
-            ib = int(np.argmin(obj))
-            if np.isfinite(obj[ib]):
-                refined.append(Candidate(group, _scalar_params(lr, ib), float(obj[ib]),
-                                         float(lr.rho[ib]), float(np.min(lr.min_tension[ib])),
-                                         "local screen"))
-            log(f"  local screen {r['group']} ({lr.objective.shape[0]} candidates): "
-                f"{obj[ib]:.6g}")
 
     # Candidates are re-checked (traces, constraints with rho) before one can win, in
     # ascending order of their recorded loss. A check compiles per static group (minutes
