@@ -29,9 +29,10 @@ about 9 % of the static tension at the start pose of the default robot
 reach on the paper's move (0.42 N MPC, 0.48 N PID), so it rules out pushing
 and slack cables without ruling out the controllers the paper ran.
 
-The spectral radius is computed inside jit (`rho_of`, `jnp.linalg.eigvals`,
-supported on the CPU backend only), so it can be vmapped over thousands of
-candidates and used by the tuner's rejection test.
+The spectral radius is computed inside jit (`rho_of`), so it can be vmapped
+over thousands of candidates and used by the tuner's rejection test. XLA has
+an eigenvalue kernel on the CPU only: `eigvals` uses it there and, on a GPU,
+hands the (small) Jacobians to NumPy on the host through a callback.
 """
 
 from __future__ import annotations
@@ -75,9 +76,23 @@ class Constraints:
                     tension_floor=self.tension_floor, allow_divergence=self.allow_divergence)
 
 
+def _host_eigvals(J: jax.Array) -> jax.Array:
+    """`np.linalg.eigvals` on the host, as an in-graph callback (any leading batch dims)."""
+    cdtype = jnp.result_type(J.dtype, jnp.complex64)
+    out = jax.ShapeDtypeStruct(J.shape[:-1], cdtype)
+    return jax.pure_callback(lambda a: np.linalg.eigvals(a).astype(cdtype), out, J,
+                             vmap_method="expand_dims")
+
+
+def eigvals(J: jax.Array) -> jax.Array:
+    """Eigenvalues (..., n) of real square matrices J (..., n, n), jittable and
+    vmappable on every backend: XLA's kernel on the CPU, the host's elsewhere."""
+    return jax.lax.platform_dependent(J, cpu=jnp.linalg.eigvals, default=_host_eigvals)
+
+
 def rho_of(cfg: ro.LoopConfig, sc: ro.Scenario, drop: int | None = None) -> jax.Array:
     """Spectral radius () of one scenario's closed loop at its operating point,
-    computed in-graph (vmappable, jittable on the CPU backend). Non-finite
+    computed in-graph (vmappable, jittable on every backend). Non-finite
     Jacobians give +inf. Velocity tasks drop the n eigenvalues closest to 1."""
     from jaxmpc import stability as st
 
@@ -86,7 +101,7 @@ def rho_of(cfg: ro.LoopConfig, sc: ro.Scenario, drop: int | None = None) -> jax.
     drop = scfg.drop_for(cfg) if drop is None else drop
     J = lin.J
     ok = jnp.all(jnp.isfinite(J))
-    lam = jnp.linalg.eigvals(jnp.where(ok, J, 0.0))
+    lam = eigvals(jnp.where(ok, J, 0.0))
     mag = jnp.abs(lam)
     if drop:
         # Leave out the `drop` eigenvalues nearest 1 (the marginal position modes).
@@ -117,5 +132,5 @@ def feasible(c: Constraints, rho, min_tension, diverged) -> np.ndarray:
     return ok
 
 
-__all__ = ["Constraints", "DEFAULT_RHO_MARGIN", "DEFAULT_TENSION_FLOOR", "feasible", "rho_of",
-           "static_tension"]
+__all__ = ["Constraints", "DEFAULT_RHO_MARGIN", "DEFAULT_TENSION_FLOOR", "eigvals", "feasible",
+           "rho_of", "static_tension"]
