@@ -6,7 +6,8 @@
 # 2. prints the card; 3. closed-loop throughput of both plants, batch 1e4 .. 1e6 (stops at OOM);
 # 4. JAX vs MJX on the GPU (plant only and closed loop); 5. the per-stage cost table;
 # 6. wall time of `jaxmpc sweep` on sweeps/hp_mismatch_payload.toml (105k) and
-#    sweeps/gpu_million.toml (1.2M), each capped (a capped run's log shows its progress).
+#    sweeps/gpu_million.toml (1.2M), each capped (a capped run's log shows its progress);
+# 7. the CPU ratio against MuJoCo C on two pinned host cores (idle, unlike the project's CPU).
 # Targets on one H100: robot >= 2e8 variant-steps/s, pendulum >= 2e9, 105k sweep < 60 s.
 set -uo pipefail
 export PYTHONUNBUFFERED=1 OUT=${OUT:-/tmp/out}
@@ -29,10 +30,10 @@ log "device"
 python3 -c "import jax; print(jax.__version__, jax.devices())" 2>&1 | tee -a "$OUT/gpu.txt"
 
 if [ "$SMOKE" != "0" ]; then
-  B_LOOP="16 64"; B_BACKEND="16"; B_STAGE=64; CAP=(60 60 60 60 60)
+  B_LOOP="16 64"; B_BACKEND="16"; B_STAGE=64; CAP=(60 60 60 60 60 60)
 else
   B_LOOP="10000 100000 1000000"; B_BACKEND="16384 131072"; B_STAGE=131072
-  CAP=(150 100 60 90 150)
+  CAP=(120 100 60 90 120 75)   # s; 565 in all, under the 600 s a lent call may run
 fi
 
 log "closed-loop throughput, both plants"
@@ -64,4 +65,8 @@ else
   log "sweep gpu_million (1.2M variants)"
   sweep gpu_million sweeps/gpu_million.toml ${CAP[4]}
 fi
+log "closed loop vs MuJoCo C on 2 pinned host cores (JAX on the CPU; an idle machine)"
+JAX_PLATFORMS=cpu timeout ${CAP[5]} taskset -c 0,1 python3 benchmarks/closed_loop_vs_mujoco.py \
+  --threads 2 $([ "$SMOKE" != "0" ] && echo "--batches 32") 2>&1 | grep -v "import warp" \
+  | tee "$OUT/closed_loop_vs_mujoco_cpu2.txt"
 echo "total $(( $(date +%s) - t0 )) s" | tee -a "$OUT/summary.txt"
