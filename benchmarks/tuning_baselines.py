@@ -87,22 +87,22 @@ ROOT = Path(__file__).resolve().parents[1]
 PROBLEMS = {
     "pendulum_pid": ("sweeps/tune_pendulum_velocity.toml",
                      dict(duration=None, budget=dict(n_screen=256, top_k=2, steps=10,
-                                                     local_screen=64))),
+                                                     local_rounds=3))),
     "pendulum_mpc": ("sweeps/tune_pendulum_velocity_mpc.toml",
                      dict(duration=None, budget=dict(n_screen=256, top_k=2, steps=10,
-                                                     local_screen=64))),
+                                                     local_rounds=3))),
     "robot_pid": ("sweeps/tune_robot_position.toml",
                   dict(duration=1.5, budget=dict(n_screen=256, top_k=2, steps=5,
-                                                 local_screen=64))),
+                                                 local_rounds=3))),
     "robot_mpc": ("sweeps/tune_robot_position_mpc.toml",
                   dict(duration=1.5, budget=dict(n_screen=256, top_k=2, steps=5,
-                                                 local_screen=64))),
+                                                 local_rounds=3))),
     "robot_velocity_pid": ("sweeps/tune_robot_velocity.toml",
                            dict(duration=1.5, budget=dict(n_screen=256, top_k=2, steps=5,
-                                                          local_screen=64))),
+                                                          local_rounds=3))),
     "robot_velocity_mpc": ("sweeps/tune_robot_velocity_mpc.toml",
                            dict(duration=1.5, budget=dict(n_screen=256, top_k=2, steps=5,
-                                                          local_screen=64))),
+                                                          local_rounds=3))),
 }
 
 

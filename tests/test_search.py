@@ -86,15 +86,15 @@ def test_rho_matches_stability_module():
 
 
 def test_host_eigvals_match_xla_under_jit_and_vmap():
-    # The GPU path of `eigvals` (NumPy on the host) against XLA's CPU kernel, batched
+    # `eigvals` (NumPy on the host, through a callback) against XLA's CPU kernel, batched
     # as the screening batches it. Both are LAPACK's geev on the same float64 input;
     # 1e-12 allows for a different ordering of its floating-point work.
     J = jax.random.normal(jax.random.PRNGKey(0), (4, 3, 12, 12), jnp.float64)
-    ours = jax.jit(jax.vmap(jax.vmap(cons._host_eigvals)))(J)
-    xla = jax.jit(jax.vmap(jax.vmap(cons.eigvals)))(J)
+    ours = jax.jit(jax.vmap(jax.vmap(cons.eigvals)))(J)
+    xla = jax.jit(jax.vmap(jax.vmap(jnp.linalg.eigvals)))(J)
     np.testing.assert_allclose(np.sort_complex(np.asarray(ours)), np.sort_complex(np.asarray(xla)),
                                atol=1e-12)
-    assert jax.jit(cons._host_eigvals)(J[0, 0].astype(jnp.float32)).dtype == jnp.complex64
+    assert jax.jit(cons.eigvals)(J[0, 0].astype(jnp.float32)).dtype == jnp.complex64
 
 
 def test_search_finds_known_optimum_from_bad_start():

@@ -30,9 +30,9 @@ reach on the paper's move (0.42 N MPC, 0.48 N PID), so it rules out pushing
 and slack cables without ruling out the controllers the paper ran.
 
 The spectral radius is computed inside jit (`rho_of`), so it can be vmapped
-over thousands of candidates and used by the tuner's rejection test. XLA has
-an eigenvalue kernel on the CPU only: `eigvals` uses it there and, on a GPU,
-hands the (small) Jacobians to NumPy on the host through a callback.
+over thousands of candidates and used by the tuner's rejection test; its
+eigenvalues come from NumPy on the host through a callback (`eigvals`), on
+every backend.
 """
 
 from __future__ import annotations
@@ -86,8 +86,13 @@ def _host_eigvals(J: jax.Array) -> jax.Array:
 
 def eigvals(J: jax.Array) -> jax.Array:
     """Eigenvalues (..., n) of real square matrices J (..., n, n), jittable and
-    vmappable on every backend: XLA's kernel on the CPU, the host's elsewhere."""
-    return jax.lax.platform_dependent(J, cpu=jnp.linalg.eigvals, default=_host_eigvals)
+    vmappable on every backend, computed by NumPy on the host.
+
+    Not XLA's kernel: it exists on the CPU only, and twice on this project's
+    2-core CPU the compiled rho call of a robot general-MPC group (vmapped eig
+    of 2,048 Jacobians, after LAPACK Cholesky solves) hung with every thread in
+    a futex wait and no CPU time used. The host call costs ~0.1 ms a matrix."""
+    return _host_eigvals(J)
 
 
 def rho_of(cfg: ro.LoopConfig, sc: ro.Scenario, drop: int | None = None) -> jax.Array:

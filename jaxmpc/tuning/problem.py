@@ -87,9 +87,10 @@ class Budget:
         objective) are refined.
       steps: gradient steps per refinement.
       learning_rate, clip_norm, schedule: the optimiser's (Adam on log-gains).
-      local_screen: candidates of the local (shrunk-box) re-screening of every
-        refined group, before its gradient steps (0 = none); `local_factor`
-        the box's width relative to the full range.
+      local_rounds: rounds of local (shrunk-box) re-screening of every refined
+        group, before its gradient steps, each as large as the group's screen
+        (0 = none); `local_factor` the first box's width relative to the full
+        range, halved every round.
       rho_check: "all" (rho of every screened candidate) or an integer: rho
         only for that many best candidates by loss.
     """
@@ -101,7 +102,7 @@ class Budget:
     learning_rate: float = 0.1
     clip_norm: float = 1.0
     schedule: str = "cosine"
-    local_screen: int = 256
+    local_rounds: int = 3
     local_factor: float = 0.15
     rho_check: Any = "all"
 

@@ -123,9 +123,18 @@ def rho_fn(cfg: LoopConfig, names: tuple, fixed_items: tuple):
     return jax.jit(jax.vmap(per_candidate, in_axes=(0, None)))
 
 
+_COMPILED: dict = {}  # (jitted fn, argument shapes) -> executable, for this process
+
+
 def _timed(fn, *args):
+    """(output, run time [s], compile time [s]) of fn(*args); an executable
+    compiled earlier for the same shapes is reused (its compile time is 0)."""
+    leaves, tree = jax.tree_util.tree_flatten(args)
+    key = (fn, tree, tuple((np.shape(x), str(getattr(x, "dtype", type(x)))) for x in leaves))
     t0 = time.perf_counter()
-    compiled = fn.lower(*args).compile()
+    compiled = _COMPILED.get(key)
+    if compiled is None:
+        compiled = _COMPILED[key] = fn.lower(*args).compile()
     t1 = time.perf_counter()
     out = jax.block_until_ready(compiled(*args))
     return out, time.perf_counter() - t1, t1 - t0

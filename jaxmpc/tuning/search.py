@@ -198,20 +198,47 @@ def _refine_gradient(problem: Problem, group: dict, starts: list[dict], budget: 
 
 
 
-def _local_screen(problem: Problem, group: dict, names: tuple, centre: dict, budget: Budget,
-                  seed: int) -> ScreenResult:
-    """A second Sobol screening (`budget.local_screen` points) of every active
-    parameter in a box `budget.local_factor` times the range's width (log
-    scale where the range is) around `centre`, the group's best screened point.
-    The global screen finds the basin; this finds the best of it, including
-    what the gradient cannot move (lambda, an integer H_p) and the narrow
-    feasible band where rho nearly binds."""
+def _pad(cands: dict, K: int) -> dict:
+    """Candidates padded to K rows by repeating the last (so a local round reuses the
+    global screen's compiled shape; the repeats are run and counted)."""
+    n = len(next(iter(cands.values())))
+    idx = np.minimum(np.arange(K), n - 1)
+    return {k: np.asarray(v)[idx] for k, v in cands.items()}
+
+
+def _local_rounds(problem: Problem, group: dict, names: tuple, sr: ScreenResult,
+                  budget: Budget, seed: int) -> list[ScreenResult]:
+    """Successive local Sobol screenings of every active parameter, each the
+    size of the group's global screen (so each reuses its compiled call): round r
+    samples a box `local_factor / 2**r` times the range's width (log scale where
+    the range is) around the best feasible point found so far in the group. The
+    global screen finds the basin; these find the best of it, including what the
+    gradient cannot move (lambda, an integer H_p) and the narrow feasible band
+    where rho nearly binds. An integer-only group stops once a round has nothing
+    new to evaluate."""
     cfg = problem.group_cfg(group)
-    space = {k: problem.space[k].shrink(centre[k], budget.local_factor) for k in names}
-    loc = sobol(space, names, budget.local_screen, seed + 1000, hp_is_integer(cfg))
-    if hp_is_integer(cfg):
+    K = sr.objective.shape[0]
+    best = lambda x: (np.where(x.feasible, x.objective, np.inf).min(),  # noqa: E731
+                      _scalar_params(x, int(np.argmin(np.where(x.feasible, x.objective, np.inf)))))
+    (b_obj, centre), out = best(sr), []
+    seen = {tuple(np.round([sr.params[k][i] for k in names], 12)) for i in range(K)}
+    for r in range(budget.local_rounds):
+        factor = budget.local_factor / 2 ** r
+        space = {k: problem.space[k].shrink(centre[k], factor) for k in names}
+        loc = sobol(space, names, K, seed + 1000 + r, hp_is_integer(cfg))
         loc = dedupe(loc)
-    return screen(problem, group, loc, rho=True)
+        fresh = [i for i in range(len(loc[names[0]]))
+                 if tuple(np.round([loc[k][i] for k in names], 12)) not in seen]
+        if not fresh:
+            break
+        loc = _pad({k: v[fresh] for k, v in loc.items()}, K)
+        seen |= {tuple(np.round([loc[k][i] for k in names], 12)) for i in range(K)}
+        lr = screen(problem, group, loc, rho=True)
+        out.append(lr)
+        o, c = best(lr)
+        if o < b_obj:
+            b_obj, centre = o, c
+    return out
 
 
 CHECK_STOP = 1.2
@@ -287,24 +314,28 @@ def search(problem: Problem, budget: Budget = Budget(), *, seed: int = 0,
                  if sr.feasible[i]][:budget.top_k]
         starts = [_scalar_params(sr, i) for i in order]
         names = active_params(problem, group)
-        if budget.local_screen:
-            lr = _local_screen(problem, group, names, starts[0], budget, seed)
-            rollouts += lr.objective.shape[0] * problem.n_variants
-            wall += lr.wall_s
-            comp += lr.compile_s
-            lobj = np.where(lr.feasible, lr.objective, np.inf)
-            ib = int(np.argmin(lobj))
-            if np.isfinite(lobj[ib]):
-                refined.append(Candidate(group, _scalar_params(lr, ib), float(lobj[ib]),
+        if budget.local_rounds:
+            rounds = _local_rounds(problem, group, names, sr, budget, seed)
+            for lr in rounds:
+                rollouts += lr.objective.shape[0] * problem.n_variants
+                wall += lr.wall_s
+                comp += lr.compile_s
+            lobj = [np.where(x.feasible, x.objective, np.inf) for x in rounds]
+            if rounds and np.isfinite(min(o.min() for o in lobj)):
+                ri = int(np.argmin([o.min() for o in lobj]))
+                ib = int(np.argmin(lobj[ri]))
+                lr = rounds[ri]
+                refined.append(Candidate(group, _scalar_params(lr, ib), float(lobj[ri][ib]),
                                          float(lr.rho[ib]), float(np.min(lr.min_tension[ib])),
                                          "local screen"))
-            # The gradient starts from the best top_k of both screenings.
-            pooled = [(float(o), _scalar_params(x, i)) for x in (sr, lr)
+            # The gradient starts from the best top_k of all the group's screenings.
+            pooled = [(float(o), _scalar_params(x, i)) for x in (sr, *rounds)
                       for i, o in enumerate(np.where(x.feasible, x.objective, np.inf))
                       if np.isfinite(o)]
             starts = [p for _, p in sorted(pooled, key=lambda t: t[0])[:budget.top_k]]
-            log(f"  local screen {r['group']} ({lr.objective.shape[0]} candidates): "
-                f"{lobj[ib]:.6g}; {lr.wall_s:.1f} s + {lr.compile_s:.1f} s compile")
+            log(f"  local screen {r['group']} ({len(rounds)} rounds x {sr.objective.shape[0]} candidates): "
+                f"{min((o.min() for o in lobj), default=np.inf):.6g}; "
+                f"{sum(x.wall_s for x in rounds):.1f} s + {sum(x.compile_s for x in rounds):.1f} s compile")
         grad_ok = cfg.controller == "pid" or not hp_is_integer(cfg)
         if grad_ok and budget.steps > 0:
             cands, info = _refine_gradient(problem, group, starts, budget, dtype)

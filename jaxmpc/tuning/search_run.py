@@ -78,7 +78,7 @@ BUDGET_SCHEMA = Table({
     "learning_rate": Number(0.0, 100.0, lo_open=True, default=0.1),
     "clip_norm": Number(0.0, None, default=1.0),
     "schedule": Choice(("cosine", "constant"), default="cosine"),
-    "local_screen": Number(0, 2**22, integer=True, default=256),
+    "local_rounds": Number(0, 64, integer=True, default=3),
     "local_factor": Number(0.0, 1.0, lo_open=True, default=0.15),
     "rho_check": Either((Choice(("all",)), Number(1, 2**22, integer=True)), default="all"),
     "seed": Number(0, 2**31 - 1, integer=True, default=0),
@@ -301,7 +301,7 @@ def write_result(path, s: dict, problem: S.Problem, res: S.SearchResult, meta: d
         compile_s=round(b["compile_s"], 1), wall_s_total=round(b["wall_s_total"], 1),
         n_screen=s["budget"].n_screen, top_k=s["budget"].top_k,
         refine_groups=s["budget"].refine_groups, steps=s["budget"].steps,
-        learning_rate=s["budget"].learning_rate, local_screen=s["budget"].local_screen,
+        learning_rate=s["budget"].learning_rate, local_rounds=s["budget"].local_rounds,
         rho_check=str(s["budget"].rho_check), seed=s["seed"])
     # Best feasible screened objective per static group (quoted keys: they hold '=' and ',').
     tables["metadata.search"] = {json.dumps(r["group"]): float(r["best_objective"]) for r in res.groups}
