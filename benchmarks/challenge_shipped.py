@@ -21,6 +21,7 @@ move ~1 % between compiled shapes), and the verdict uses those values.
 
 Run:  python benchmarks/challenge_shipped.py [--problems robot_velocity_pid,...]
                                              [--evals 256] [--sigma 0.05] [--json out.json]
+                                             [--only-shipped-group]
 """
 
 from __future__ import annotations
@@ -100,7 +101,8 @@ def local_search(ev: Evaluator, group: dict, u0: np.ndarray, evals: int, sigma: 
         opt.tell(list(zip(X, np.where(np.isfinite(y), y, 1e30))))
 
 
-def challenge(name: str, evals: int, sigma: float, seed: int, batch: int) -> dict:
+def challenge(name: str, evals: int, sigma: float, seed: int, batch: int,
+              only_shipped: bool = False) -> dict:
     spec_path = ROOT / SPECS[name]
     s = search_run.load_search_spec(spec_path)
     problem, _ = search_run.build_problem(s)
@@ -114,6 +116,8 @@ def challenge(name: str, evals: int, sigma: float, seed: int, batch: int) -> dic
     t0 = time.perf_counter()
     rows = []
     for g in groups:
+        if only_shipped and S.group_name(g) != key0:
+            continue
         ev.method = S.group_name(g)
         local_search(ev, g, to_unit(ev, g, params0), evals, sigma, seed)
         st = ev.stats[ev.method]
@@ -154,12 +158,15 @@ def main(argv=None):
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--only-shipped-group", action="store_true",
+                    help="search the shipped file's static group only (each robot group "
+                         "compiles for minutes on a CPU)")
     a = ap.parse_args(argv)
     out = []
     for name in a.problems.split(","):
         if name not in SPECS:
             raise SystemExit(f"--problems: unknown {name!r}; expected one of {', '.join(SPECS)}")
-        out.append(challenge(name, a.evals, a.sigma, a.seed, a.batch))
+        out.append(challenge(name, a.evals, a.sigma, a.seed, a.batch, a.only_shipped_group))
     print("\n| problem | shipped (float64) | best local search (float64) | beaten | wall [s] |")
     print("|---|---|---|---|---|")
     for o in out:
