@@ -86,15 +86,30 @@ def test_rho_matches_stability_module():
 
 
 def test_host_eigvals_match_xla_under_jit_and_vmap():
-    # `eigvals` (NumPy on the host, through a callback) against XLA's CPU kernel, batched
-    # as the screening batches it. Both are LAPACK's geev on the same float64 input;
-    # 1e-12 allows for a different ordering of its floating-point work.
+    # The GPU path of `eigvals` (NumPy on the host, through a callback) against XLA's CPU
+    # kernel, batched as the screening batches it. Both are LAPACK's geev on the same
+    # float64 input; 1e-12 allows for a different ordering of its floating-point work.
     J = jax.random.normal(jax.random.PRNGKey(0), (4, 3, 12, 12), jnp.float64)
-    ours = jax.jit(jax.vmap(jax.vmap(cons.eigvals)))(J)
-    xla = jax.jit(jax.vmap(jax.vmap(jnp.linalg.eigvals)))(J)
+    ours = jax.jit(jax.vmap(jax.vmap(cons._host_eigvals)))(J)
+    xla = jax.jit(jax.vmap(jax.vmap(cons.eigvals)))(J)
     np.testing.assert_allclose(np.sort_complex(np.asarray(ours)), np.sort_complex(np.asarray(xla)),
                                atol=1e-12)
-    assert jax.jit(cons.eigvals)(J[0, 0].astype(jnp.float32)).dtype == jnp.complex64
+    assert jax.jit(cons._host_eigvals)(J[0, 0].astype(jnp.float32)).dtype == jnp.complex64
+
+
+def test_screen_rho_on_the_host_equals_rho_in_graph():
+    # screen_rho (Jacobians from the graph, eigenvalues on the host) against the in-graph
+    # rho the refinement's rejection test uses, on a velocity task (drop = 1): the same
+    # float64 Jacobian and geev, so 1e-12.
+    prob = _problem()
+    group = prob.groups[0]
+    cands = {"kp": np.array([1.0, 10.0, 100.0]), "ki": np.array([10.0, 300.0, 3e4])}
+    host = S.screen_rho(prob, group, cands)
+    cfg = prob.group_cfg(group).replace(quantize=False, checkpoint=False)
+    fixed = tuple(sorted((k, float(v)) for k, v in prob.fixed.items()))
+    graph = np.asarray(S.rho_fn(cfg, ("ki", "kp"), fixed)(S.as_arrays(cands, jnp.float64),
+                                                            prob.batch))
+    np.testing.assert_allclose(host, graph, rtol=1e-12)
 
 
 def test_search_finds_known_optimum_from_bad_start():

@@ -30,9 +30,10 @@ reach on the paper's move (0.42 N MPC, 0.48 N PID), so it rules out pushing
 and slack cables without ruling out the controllers the paper ran.
 
 The spectral radius is computed inside jit (`rho_of`), so it can be vmapped
-over thousands of candidates and used by the tuner's rejection test; its
-eigenvalues come from NumPy on the host through a callback (`eigvals`), on
-every backend.
+over thousands of candidates and used by the tuner's rejection test
+(`eigvals`: XLA's kernel on the CPU, NumPy on the host elsewhere). The
+screening's large batches take the Jacobians from the graph and their
+eigenvalues on the host (`rho_from_jacobians`).
 """
 
 from __future__ import annotations
@@ -86,25 +87,33 @@ def _host_eigvals(J: jax.Array) -> jax.Array:
 
 def eigvals(J: jax.Array) -> jax.Array:
     """Eigenvalues (..., n) of real square matrices J (..., n, n), jittable and
-    vmappable on every backend, computed by NumPy on the host.
+    vmappable on every backend: XLA's kernel on the CPU (an executable with a
+    host callback stays out of the persistent compile cache), NumPy on the host
+    through a callback elsewhere (XLA has no eig kernel on a GPU)."""
+    return jax.lax.platform_dependent(J, cpu=jnp.linalg.eigvals, default=_host_eigvals)
 
-    Not XLA's kernel: it exists on the CPU only, and twice on this project's
-    2-core CPU the compiled rho call of a robot general-MPC group (vmapped eig
-    of 2,048 Jacobians, after LAPACK Cholesky solves) hung with every thread in
-    a futex wait and no CPU time used. The host call costs ~0.1 ms a matrix."""
-    return _host_eigvals(J)
+
+def drop_for(cfg: ro.LoopConfig) -> int:
+    """How many eigenvalues nearest 1 rho leaves out (velocity tasks: the n
+    marginal position modes)."""
+    from jaxmpc import stability as st
+
+    return st.StabilityConfig().drop_for(cfg)
+
+
+def jacobian_of(cfg: ro.LoopConfig, sc: ro.Scenario) -> jax.Array:
+    """(m, m) Jacobian of one scenario's closed-loop period at its operating point."""
+    from jaxmpc import stability as st
+
+    return st.linearise(cfg.replace(traces=False, quantize=False), sc, st.StabilityConfig()).J
 
 
 def rho_of(cfg: ro.LoopConfig, sc: ro.Scenario, drop: int | None = None) -> jax.Array:
     """Spectral radius () of one scenario's closed loop at its operating point,
     computed in-graph (vmappable, jittable on every backend). Non-finite
     Jacobians give +inf. Velocity tasks drop the n eigenvalues closest to 1."""
-    from jaxmpc import stability as st
-
-    scfg = st.StabilityConfig()
-    lin = st.linearise(cfg.replace(traces=False, quantize=False), sc, scfg)
-    drop = scfg.drop_for(cfg) if drop is None else drop
-    J = lin.J
+    drop = drop_for(cfg) if drop is None else drop
+    J = jacobian_of(cfg, sc)
     ok = jnp.all(jnp.isfinite(J))
     lam = eigvals(jnp.where(ok, J, 0.0))
     mag = jnp.abs(lam)
@@ -114,6 +123,15 @@ def rho_of(cfg: ro.LoopConfig, sc: ro.Scenario, drop: int | None = None) -> jax.
         order = jnp.argsort(dist)
         mag = mag[order][drop:]
     return jnp.where(ok, jnp.max(mag), jnp.inf).astype(J.real.dtype)
+
+
+def rho_from_jacobians(J: np.ndarray, drop: int) -> np.ndarray:
+    """(K,) worst rho over the variants of Jacobians J (K, N, m, m), on the host
+    (`jaxmpc.stability.spectral_radius`); a non-finite Jacobian gives +inf."""
+    from jaxmpc import stability as st
+
+    rho, _ = st.spectral_radius(J, drop=drop)
+    return np.max(np.where(np.isfinite(rho), rho, np.inf), axis=-1)
 
 
 def static_tension(p=None) -> np.ndarray:
@@ -137,5 +155,5 @@ def feasible(c: Constraints, rho, min_tension, diverged) -> np.ndarray:
     return ok
 
 
-__all__ = ["Constraints", "DEFAULT_RHO_MARGIN", "DEFAULT_TENSION_FLOOR", "eigvals", "feasible",
-           "rho_of", "static_tension"]
+__all__ = ["Constraints", "DEFAULT_RHO_MARGIN", "DEFAULT_TENSION_FLOOR", "drop_for", "eigvals",
+           "feasible", "jacobian_of", "rho_from_jacobians", "rho_of", "static_tension"]

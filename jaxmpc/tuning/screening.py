@@ -113,7 +113,21 @@ def screen_fn(cfg: LoopConfig, weights: LossWeights, objective: Objective,
 
 
 @functools.lru_cache(maxsize=64)
+def jacobian_fn(cfg: LoopConfig, names: tuple, fixed_items: tuple):
+    """jit: (params {name: (K,)}, batch) -> (K, N, m, m) closed-loop Jacobians
+    at the operating point of every candidate and variant."""
+    fixed = dict(fixed_items)
+
+    def per_candidate(params, batch):
+        return jax.vmap(lambda sc: cons.jacobian_of(cfg, apply_params(cfg, sc, params, fixed)))(
+            batch)
+
+    return jax.jit(jax.vmap(per_candidate, in_axes=(0, None)))
+
+
+@functools.lru_cache(maxsize=64)
 def rho_fn(cfg: LoopConfig, names: tuple, fixed_items: tuple):
+    """jit: (params {name: (K,)}, batch) -> (K,) worst rho over the variants, in-graph."""
     fixed = dict(fixed_items)
 
     def per_candidate(params, batch):
@@ -179,16 +193,22 @@ def screen(problem: Problem, group: dict, candidates: dict, *, rho: bool | int =
 
 def screen_rho(problem: Problem, group: dict, candidates: dict, *, timed: bool = False):
     """(K,) worst spectral radius over the tuning variants of each candidate at
-    its operating point (one compiled call; inf for a non-finite Jacobian)."""
+    its operating point (inf for a non-finite Jacobian). The Jacobians come from
+    one compiled call, their eigenvalues from NumPy on the host: kept out of the
+    graph, the call stays in the persistent compile cache (an executable with a
+    host callback is never cached), and XLA's batched CPU eig, which hung twice
+    in a robot general-MPC group (every thread in a futex wait), is not used."""
     cfg = problem.group_cfg(group).replace(quantize=False, checkpoint=False)
     dtype = problem.batch.model.mass.dtype
     params = as_arrays(candidates, dtype)
     if not params:
         params = {}
     fixed = tuple(sorted((k, float(v)) for k, v in problem.fixed.items() if k not in params))
-    fn = rho_fn(cfg, tuple(params), fixed)
-    out, wall, comp = _timed(fn, params, problem.batch)
-    rho = np.asarray(out, np.float64)
+    fn = jacobian_fn(cfg, tuple(params), fixed)
+    J, wall, comp = _timed(fn, params, problem.batch)
+    t0 = time.perf_counter()
+    rho = cons.rho_from_jacobians(np.asarray(J), cons.drop_for(cfg))
+    wall += time.perf_counter() - t0
     return (rho, wall, comp) if timed else rho
 
 
