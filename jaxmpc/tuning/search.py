@@ -334,8 +334,8 @@ def search(problem: Problem, budget: Budget = Budget(), *, seed: int = 0,
                       if np.isfinite(o)]
             starts = [p for _, p in sorted(pooled, key=lambda t: t[0])[:budget.top_k]]
             log(f"  local screen {r['group']} ({len(rounds)} rounds x {sr.objective.shape[0]} candidates): "
-                f"{min((o.min() for o in lobj), default=np.inf):.6g}; "
-                f"{sum(x.wall_s for x in rounds):.1f} s + {sum(x.compile_s for x in rounds):.1f} s compile")
+                + (f"{min(o.min() for o in lobj):.6g}; " if rounds else "nothing new to evaluate; ")
+                + f"{sum(x.wall_s for x in rounds):.1f} s + {sum(x.compile_s for x in rounds):.1f} s compile")
         grad_ok = cfg.controller == "pid" or not hp_is_integer(cfg)
         if grad_ok and budget.steps > 0:
             cands, info = _refine_gradient(problem, group, starts, budget, dtype)
