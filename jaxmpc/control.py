@@ -25,6 +25,12 @@ from jaxmpc.core import linalg
 TASKS = ("velocity", "position")
 DISTURBANCE_MODES = ("prediction", "parallel")
 REFERENCE_MODES = ("linear", "preview")
+# The general MPC's linear solve inside closed loops: "block" (unrolled Cholesky pivots, plain
+# XLA arithmetic). With "lapack" (cho_factor custom calls) the vmapped closed-loop Jacobian of
+# a robot H_c = 2 group (the tuner's rho) hung 4 times in 6 runs on this 2-core CPU, every thread
+# in a futex wait and no CPU time used; "block" compiles as fast (99 s for that Jacobian) and
+# never hung.
+GENERAL_SOLVER = "block"
 
 
 class Observation(NamedTuple):
@@ -147,10 +153,10 @@ def mpc_controller(
             if velocity:
                 return mpc.general_velocity_control(
                     obs.M, obs.h_n, K, obs.qd, r_vel, d, u_prev, params.Hp, Hc, params.Q,
-                    params.lam, Ts, Hp_max=target.future_pos.shape[0])
+                    params.lam, Ts, Hp_max=target.future_pos.shape[0], solver=GENERAL_SOLVER)
             return mpc.general_position_control(
                 obs.M, obs.h_n, K, obs.q, obs.qd, r_pos, dr, d, u_prev, params.Hp, Hc, params.Q,
-                params.lam, Ts, Hp_max=target.future_pos.shape[0])
+                params.lam, Ts, Hp_max=target.future_pos.shape[0], solver=GENERAL_SOLVER)
         if reference == "preview":
             if velocity:
                 return mpc.velocity_control_preview(
