@@ -242,7 +242,7 @@ def _local_rounds(problem: Problem, group: dict, names: tuple, sr: ScreenResult,
 
 
 CHECK_STOP = 1.2
-MAX_CHECKS = 4
+MAX_CHECKS = 6
 
 
 def search(problem: Problem, budget: Budget = Budget(), *, seed: int = 0,
@@ -321,12 +321,15 @@ def search(problem: Problem, budget: Budget = Budget(), *, seed: int = 0,
                 wall += lr.wall_s
                 comp += lr.compile_s
             lobj = [np.where(x.feasible, x.objective, np.inf) for x in rounds]
-            if rounds and np.isfinite(min(o.min() for o in lobj)):
-                ri = int(np.argmin([o.min() for o in lobj]))
-                ib = int(np.argmin(lobj[ri]))
+            # The best top_k local points all go to the final check: the best often sits on
+            # a constraint (tension floor, rho), which a re-evaluation in another compiled
+            # shape can cross in float32, and then the next best should win, not the screen.
+            local = sorted((float(o[i]), ri, i) for ri, o in enumerate(lobj)
+                           for i in np.flatnonzero(np.isfinite(o)))
+            for _, ri, i in local[:budget.top_k]:
                 lr = rounds[ri]
-                refined.append(Candidate(group, _scalar_params(lr, ib), float(lobj[ri][ib]),
-                                         float(lr.rho[ib]), float(np.min(lr.min_tension[ib])),
+                refined.append(Candidate(group, _scalar_params(lr, i), float(lobj[ri][i]),
+                                         float(lr.rho[i]), float(np.min(lr.min_tension[i])),
                                          "local screen"))
             # The gradient starts from the best top_k of all the group's screenings.
             pooled = [(float(o), _scalar_params(x, i)) for x in (sr, *rounds)
