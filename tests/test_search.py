@@ -248,10 +248,7 @@ def _shipped():
 # Shipped files whose window ends outside the settling band, and why that is not a loss
 # window cut short in the controller's favour: the error is a steady offset that the loss
 # keeps counting (a longer window only raises this controller's loss).
-STEADY_OFFSET = {
-    "tuned_mpc_robot_velocity.toml": "law (19)'s one-step d has no integral action: under the "
-    "unmodelled 0.2 kg payload the joint-rate error stays at ~1.2 rad/s (docs/issue12.md)",
-}
+STEADY_OFFSET: dict[str, str] = {}  # none since the general MPC (H_c = 2) won the robot velocity
 
 
 def test_every_task_has_both_controllers_tuned():
