@@ -24,6 +24,7 @@ import pytest
 from jaxmpc import rollout as ro
 from jaxmpc import stability as st
 from jaxmpc import variants
+from jaxmpc.io.gains import read_gains
 
 ROOT = Path(__file__).resolve().parents[1]
 PID_GAINS = ROOT / "sweeps" / "paper" / "tuned_pid_robot_position.toml"
@@ -164,7 +165,10 @@ def test_shipped_plant_spec_parses_and_has_the_documented_size():
     assert re.search(r"= 245 variants per\s*#?\s*controller", header)
     assert "jaxmpc stability sweeps/stability_robot_plant.toml" in header
     assert given == {"fixed_point": "newton", "fast_compile": True}
-    assert spec.mpc.mpc["Hp"] == 9.0 and spec.mpc.mpc["reference"] == "preview"
+    shipped = read_gains(ROOT / "sweeps" / "paper" / "tuned_mpc_robot_position.toml", 6,
+                         ignore_unknown=True).mpc
+    assert {k: spec.mpc.mpc[k] for k in ("Hp", "Hc", "reference")} == {
+        k: shipped[k] for k in ("Hp", "Hc", "reference")}  # the shipped MPC, whatever it is
     assert spec.pid.metadata["gains_file"].endswith("paper/tuned_pid_robot_position.toml")
     known = [v for k, v in spec.grid.items() if k == "payload.known"]
     assert not known  # the payload is unknown to the model (payload.known = 0)
