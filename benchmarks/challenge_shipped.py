@@ -29,7 +29,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -70,9 +69,7 @@ def to_unit(ev: Evaluator, group: dict, params: dict) -> np.ndarray:
     for n, r in zip(ev.names(group), ev.ranges(group)):
         v = np.asarray(params.get(n, r.lo), np.float64).ravel()
         v = float(np.exp(np.mean(np.log(np.maximum(v, r.lo))))) if r.log else float(np.mean(v))
-        x = ((math.log(v) - math.log(r.lo)) / (math.log(r.hi) - math.log(r.lo)) if r.log
-             else (v - r.lo) / (r.hi - r.lo))
-        u.append(min(max(x, 0.0), 1.0))
+        u.append(float(np.clip(r.to_unit(v), 0.0, 1.0)))
     return np.array(u)
 
 
@@ -85,9 +82,7 @@ def local_search(ev: Evaluator, group: dict, u0: np.ndarray, evals: int, sigma: 
         x0 = float(r.from_unit(np.array([u0[0]]))[0])
         vals = (np.arange(max(r.lo, round(x0) - 8), min(r.hi, round(x0) + 8) + 1) if r.integer
                 else np.linspace(max(r.lo, x0 - 1), min(r.hi, x0 + 1), 64))
-        U = np.array([[(math.log(v) - math.log(r.lo)) / (math.log(r.hi) - math.log(r.lo))
-                       if r.log else (v - r.lo) / (r.hi - r.lo)] for v in vals])
-        ev(group, U)
+        ev(group, r.to_unit(vals)[:, None])
         return
     import cmaes
 

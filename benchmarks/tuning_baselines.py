@@ -81,28 +81,23 @@ from jaxmpc.tuning import search_run
 
 ROOT = Path(__file__).resolve().parents[1]
 
+
+def _cpu(duration: float | None, steps: int) -> dict:
+    """The CPU overrides: the window (None: the spec's) and a reduced Budget."""
+    return dict(duration=duration, budget=dict(n_screen=256, top_k=2, steps=steps,
+                                               local_rounds=3))
+
+
 # problem -> (spec, CPU overrides). The CPU runs keep each spec's criterion,
 # variants, ranges, groups and constraints; they shorten the robot's window to a
 # 1.0 s move + 0.5 s settle and cut the tuner's Budget (so every method's).
 PROBLEMS = {
-    "pendulum_pid": ("sweeps/tune_pendulum_velocity.toml",
-                     dict(duration=None, budget=dict(n_screen=256, top_k=2, steps=10,
-                                                     local_rounds=3))),
-    "pendulum_mpc": ("sweeps/tune_pendulum_velocity_mpc.toml",
-                     dict(duration=None, budget=dict(n_screen=256, top_k=2, steps=10,
-                                                     local_rounds=3))),
-    "robot_pid": ("sweeps/tune_robot_position.toml",
-                  dict(duration=1.5, budget=dict(n_screen=256, top_k=2, steps=5,
-                                                 local_rounds=3))),
-    "robot_mpc": ("sweeps/tune_robot_position_mpc.toml",
-                  dict(duration=1.5, budget=dict(n_screen=256, top_k=2, steps=5,
-                                                 local_rounds=3))),
-    "robot_velocity_pid": ("sweeps/tune_robot_velocity.toml",
-                           dict(duration=1.5, budget=dict(n_screen=256, top_k=2, steps=5,
-                                                          local_rounds=3))),
-    "robot_velocity_mpc": ("sweeps/tune_robot_velocity_mpc.toml",
-                           dict(duration=1.5, budget=dict(n_screen=256, top_k=2, steps=5,
-                                                          local_rounds=3))),
+    "pendulum_pid": ("sweeps/tune_pendulum_velocity.toml", _cpu(None, 10)),
+    "pendulum_mpc": ("sweeps/tune_pendulum_velocity_mpc.toml", _cpu(None, 10)),
+    "robot_pid": ("sweeps/tune_robot_position.toml", _cpu(1.5, 5)),
+    "robot_mpc": ("sweeps/tune_robot_position_mpc.toml", _cpu(1.5, 5)),
+    "robot_velocity_pid": ("sweeps/tune_robot_velocity.toml", _cpu(1.5, 5)),
+    "robot_velocity_mpc": ("sweeps/tune_robot_velocity_mpc.toml", _cpu(1.5, 5)),
 }
 
 
@@ -230,11 +225,7 @@ def grid_points(ev: Evaluator, group, n: int) -> np.ndarray:
     axes = []
     for r, k in zip(rs, m):
         if r.integer and k >= r.hi - r.lo + 1:
-            vals = np.arange(r.lo, r.hi + 1)  # exhaustive: unit coordinates of the integers
-            if r.log:
-                u = (np.log(vals) - math.log(r.lo)) / (math.log(r.hi) - math.log(r.lo))
-            else:
-                u = (vals - r.lo) / (r.hi - r.lo)
+            u = r.to_unit(np.arange(r.lo, r.hi + 1))  # exhaustive: the integers
         else:
             u = (np.arange(k) + 0.5) / k
             if r.integer:  # distinct integers only

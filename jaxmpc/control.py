@@ -29,7 +29,7 @@ REFERENCE_MODES = ("linear", "preview")
 # XLA arithmetic). With "lapack" (cho_factor custom calls) the vmapped closed-loop Jacobian of
 # a robot H_c = 2 group (the tuner's rho) hung 4 times in 6 runs on this 2-core CPU, every thread
 # in a futex wait and no CPU time used; "block" compiles as fast (99 s for that Jacobian) and
-# never hung.
+# has not hung in the runs since (four searches, one compare run).
 GENERAL_SOLVER = "block"
 
 

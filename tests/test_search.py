@@ -85,6 +85,13 @@ def test_rho_matches_stability_module():
     np.testing.assert_allclose(float(cons.rho_of(cfg, sc)), float(ref), rtol=1e-9)
 
 
+def test_range_to_unit_inverts_from_unit():
+    # Log and linear ranges; exact up to float64 rounding of log/exp (1e-12).
+    u = np.linspace(0.0, 1.0, 11)
+    for r in (S.Range(1e-3, 30.0), S.Range(-2.0, 5.0, log=False)):
+        np.testing.assert_allclose(r.to_unit(r.from_unit(u)), u, atol=1e-12)
+
+
 def test_host_eigvals_match_xla_under_jit_and_vmap():
     # The GPU path of `eigvals` (NumPy on the host, through a callback) against XLA's CPU
     # kernel, batched as the screening batches it. Both are LAPACK's geev on the same

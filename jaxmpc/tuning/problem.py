@@ -47,6 +47,13 @@ class Range:
         v = np.clip(v, self.lo, self.hi)
         return np.round(v) if self.integer else v
 
+    def to_unit(self, v) -> np.ndarray:
+        """The inverse of `from_unit` (before its rounding): v in this range -> [0, 1]."""
+        v = np.asarray(v, np.float64)
+        if self.log:
+            return (np.log(v) - math.log(self.lo)) / (math.log(self.hi) - math.log(self.lo))
+        return (v - self.lo) / (self.hi - self.lo)
+
     def at_edge(self, v: float, rel: float = 0.02) -> str | None:
         """'lo' / 'hi' when v lies within `rel` of the range (in its scale) of an edge."""
         if self.log:

@@ -20,13 +20,15 @@ the global picture, then refines:
   2. Feasibility (`jaxmpc.constraints`): rho <= 1 - margin, min tension >=
      floor, no divergence, on every tuning variant. Infeasible candidates are
      discarded.
-  3. Refinement, coarse to fine, in the best `refine_groups` groups. First a
-     local Sobol screening (`local_screen` points) of every active parameter
-     in a box shrunk around the group's best screened point: it finds the
-     best of the basin, including what the gradient cannot move (an integer
-     H_p under the preview or the general law, whose horizon is a mask;
-     lambda) and the narrow feasible band where rho nearly binds. Then the
-     best `top_k` feasible points of both screenings start
+  3. Refinement, coarse to fine, in the best `refine_groups` groups. First
+     `local_rounds` local Sobol screenings of every active parameter, each as
+     large as the group's screen (reusing its compiled call), in boxes that
+     halve around the best point so far: they find the best of the basin,
+     including what the gradient cannot move (an integer H_p under the
+     preview or the general law, whose horizon is a mask; lambda) and the
+     narrow feasible band where rho nearly binds. Their best `top_k` points go
+     to the final check. Then the best `top_k` feasible points of all the
+     group's screenings start
      `jaxmpc.tuning.tune` (multi-start; PID per joint from the shared point;
      MPC the real H_p of the closed-form linear law), with the constraints as
      a rejection test in every step.
@@ -197,6 +199,10 @@ def _refine_gradient(problem: Problem, group: dict, starts: list[dict], budget: 
     return out, info
 
 
+def _feasible_objective(sr: ScreenResult) -> np.ndarray:
+    """(K,) the screened objective, +inf where a candidate breaks a constraint."""
+    return np.where(sr.feasible, sr.objective, np.inf)
+
 
 def _pad(cands: dict, K: int) -> dict:
     """Candidates padded to K rows by repeating the last (so a local round reuses the
@@ -218,8 +224,11 @@ def _local_rounds(problem: Problem, group: dict, names: tuple, sr: ScreenResult,
     new to evaluate."""
     cfg = problem.group_cfg(group)
     K = sr.objective.shape[0]
-    best = lambda x: (np.where(x.feasible, x.objective, np.inf).min(),  # noqa: E731
-                      _scalar_params(x, int(np.argmin(np.where(x.feasible, x.objective, np.inf)))))
+    def best(x: ScreenResult) -> tuple[float, dict]:
+        obj = _feasible_objective(x)
+        i = int(np.argmin(obj))
+        return float(obj[i]), _scalar_params(x, i)
+
     (b_obj, centre), out = best(sr), []
     seen = {tuple(np.round([sr.params[k][i] for k in names], 12)) for i in range(K)}
     for r in range(budget.local_rounds):
@@ -286,7 +295,7 @@ def search(problem: Problem, budget: Budget = Budget(), *, seed: int = 0,
         name = group_name(group)
         screens[name] = sr
         nf = int(np.sum(sr.feasible))
-        obj = np.where(sr.feasible, sr.objective, np.inf)
+        obj = _feasible_objective(sr)
         ib = int(np.argmin(obj))
         row = dict(group=name, candidates=K, feasible=nf,
                    best_objective=float(obj[ib]) if nf else float("nan"),
@@ -310,7 +319,7 @@ def search(problem: Problem, budget: Budget = Budget(), *, seed: int = 0,
         group = groups_by_name[r["group"]]
         cfg = problem.group_cfg(group)
         sr = screens[r["group"]]
-        order = [i for i in np.argsort(np.where(sr.feasible, sr.objective, np.inf), kind="stable")
+        order = [i for i in np.argsort(_feasible_objective(sr), kind="stable")
                  if sr.feasible[i]][:budget.top_k]
         starts = [_scalar_params(sr, i) for i in order]
         names = active_params(problem, group)
@@ -320,7 +329,7 @@ def search(problem: Problem, budget: Budget = Budget(), *, seed: int = 0,
                 rollouts += lr.objective.shape[0] * problem.n_variants
                 wall += lr.wall_s
                 comp += lr.compile_s
-            lobj = [np.where(x.feasible, x.objective, np.inf) for x in rounds]
+            lobj = [_feasible_objective(x) for x in rounds]
             # The best top_k local points all go to the final check: the best often sits on
             # a constraint (tension floor, rho), which a re-evaluation in another compiled
             # shape can cross in float32, and then the next best should win, not the screen.
@@ -333,12 +342,13 @@ def search(problem: Problem, budget: Budget = Budget(), *, seed: int = 0,
                                          "local screen"))
             # The gradient starts from the best top_k of all the group's screenings.
             pooled = [(float(o), _scalar_params(x, i)) for x in (sr, *rounds)
-                      for i, o in enumerate(np.where(x.feasible, x.objective, np.inf))
+                      for i, o in enumerate(_feasible_objective(x))
                       if np.isfinite(o)]
             starts = [p for _, p in sorted(pooled, key=lambda t: t[0])[:budget.top_k]]
-            log(f"  local screen {r['group']} ({len(rounds)} rounds x {sr.objective.shape[0]} candidates): "
-                + (f"{min(o.min() for o in lobj):.6g}; " if rounds else "nothing new to evaluate; ")
-                + f"{sum(x.wall_s for x in rounds):.1f} s + {sum(x.compile_s for x in rounds):.1f} s compile")
+            found = f"{min(o.min() for o in lobj):.6g}" if rounds else "nothing new to evaluate"
+            log(f"  local screen {r['group']} ({len(rounds)} rounds x {sr.objective.shape[0]} "
+                f"candidates): {found}; {sum(x.wall_s for x in rounds):.1f} s + "
+                f"{sum(x.compile_s for x in rounds):.1f} s compile")
         grad_ok = cfg.controller == "pid" or not hp_is_integer(cfg)
         if grad_ok and budget.steps > 0:
             cands, info = _refine_gradient(problem, group, starts, budget, dtype)
