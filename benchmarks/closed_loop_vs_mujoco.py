@@ -11,13 +11,17 @@ batch of initial states, `--threads` MjData (threads), plant only (no
 controller at all). Its rate is counted in control periods (2 MuJoCo steps).
 
 Both run the same integrator work per control period (RK4, 2 x 1 ms), so the
-ratio is "closed loop in JAX" per "plant alone in C". The XLA:CPU thread
-count is whatever the process has (all visible cores unless XLA_FLAGS says
-otherwise); give MuJoCo the same number (--threads, default os.cpu_count()).
+ratio is "closed loop in JAX" per "plant alone in C". Both get the same cores:
+JAX splits them into `--cpu-devices` XLA devices (default: jaxmpc's,
+`jaxmpc.core.devices`) and shards the batch over them, as `jaxmpc sweep` does;
+MuJoCo is timed with `--threads` threads and with twice that, and the faster
+counts (so oversubscribing the cores is tried for both). The two are timed in
+alternation, `--repeats` rounds, medians, so a change of load hits both.
 
 Usage:
   python benchmarks/closed_loop_vs_mujoco.py                  # batch 2048, 0.3 s
   python benchmarks/closed_loop_vs_mujoco.py --batches 256 2048 16384
+  python benchmarks/closed_loop_vs_mujoco.py --cpu-devices 1     # one XLA device
   JAXMPC_SMOKE=1 JAX_PLATFORMS=cpu python benchmarks/closed_loop_vs_mujoco.py
 """
 
@@ -35,13 +39,15 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from _bench import SMOKE, batched_scenario, device_line, median_time  # noqa: E402
+from _bench import SMOKE, batched_scenario, device_line  # noqa: E402
 
 from jaxmpc import rollout as ro  # noqa: E402
+from jaxmpc.core.devices import split_cpu  # noqa: E402
 
 
-def mujoco_rate(n: int, periods: int, threads: int, repeats: int) -> tuple[float, int]:
-    """MuJoCo C control periods per second (plant only) and its substeps."""
+def mujoco_runner(n: int, periods: int, threads: int):
+    """(a function that runs MuJoCo C's plant once, its substeps, its close), the
+    batch of n initial states of the JAX side's CoM offsets."""
     import mujoco
     from mujoco import rollout as mjr
 
@@ -67,25 +73,31 @@ def mujoco_rate(n: int, periods: int, threads: int, repeats: int) -> tuple[float
     nstep = periods * substeps
     ctrl = np.tile(hold, (n, 1, 1))  # (n, 1, nu): held over all steps
     out = np.empty((n, nstep, state0.size))
-    runs = []
-    with mjr.Rollout(nthread=threads) as pool:
-        for i in range(repeats + 1):
-            t = time.perf_counter()
-            pool.rollout([mjm], data, states, ctrl, nstep=nstep, state=out)
-            if i:
-                runs.append(time.perf_counter() - t)
-    assert np.all(np.isfinite(out[:, -1]))
-    return n * periods / float(np.median(runs)), substeps
+    pool = mjr.Rollout(nthread=threads)
+
+    def run():
+        pool.rollout([mjm], data, states, ctrl, nstep=nstep, state=out)
+        assert np.all(np.isfinite(out[:, -1]))
+
+    return run, substeps, pool.close
 
 
-def jax_rate(n: int, periods: int, repeats: int) -> tuple[float, float]:
-    """JAX closed-loop variant-steps per second and the first call's seconds."""
+def jax_runner(n: int, periods: int):
+    """(a function that runs the JAX closed loop once, its variant-steps): the batch
+    sharded over every device of JAX's default backend."""
     cfg = ro.LoopConfig(plant="cable_robot", task="position", controller="mpc",
                         duration=periods * 2e-3)
-    sc = batched_scenario(ro.default_scenario(cfg), n)
-    run = jax.jit(jax.vmap(partial(ro.rollout, cfg)))
-    t, first = median_time(run, sc, repeats=repeats)
-    return n * cfg.n_steps / t, first
+    mesh = jax.sharding.Mesh(np.asarray(jax.devices()), ("variants",))
+    sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("variants"))
+    sc = jax.device_put(batched_scenario(ro.default_scenario(cfg), n), sharding)
+    f = jax.jit(jax.vmap(partial(ro.rollout, cfg)))
+    return lambda: jax.block_until_ready(f(sc)), n * cfg.n_steps
+
+
+def _seconds(run) -> float:
+    t = time.perf_counter()
+    run()
+    return time.perf_counter() - t
 
 
 def main() -> None:
@@ -94,29 +106,53 @@ def main() -> None:
     ap.add_argument("--batches", type=int, nargs="*", default=[32] if SMOKE else [2048])
     ap.add_argument("--periods", type=int, default=10 if SMOKE else 150,
                     help="control periods of 2 ms per run")
-    ap.add_argument("--threads", type=int, default=os.cpu_count())
-    ap.add_argument("--repeats", type=int, default=1 if SMOKE else 3)
+    ap.add_argument("--threads", type=int, default=len(os.sched_getaffinity(0)),
+                    help="MuJoCo threads (also timed with twice as many); default: the cores")
+    ap.add_argument("--cpu-devices", type=int, default=None,
+                    help="XLA CPU devices the JAX batch is sharded over (default: jaxmpc's)")
+    ap.add_argument("--repeats", type=int, default=1 if SMOKE else 5)
     ap.add_argument("--no-mujoco", action="store_true")
     args = ap.parse_args()
+    n_dev = split_cpu(args.cpu_devices)
     print(device_line())
-    print(f"{args.periods} control periods of 2 ms per run; MuJoCo threads {args.threads}; "
-          "JAX float32, MuJoCo float64")
+    print(f"{args.periods} control periods of 2 ms per run; JAX float32 over {n_dev} XLA CPU "
+          f"device(s) (where JAX runs on the CPU); MuJoCo float64, {args.threads} and "
+          f"{2 * args.threads} threads; {args.repeats} alternating rounds, medians")
     rows = []
     for n in args.batches:
-        j, first = jax_rate(n, args.periods, args.repeats)
-        m, sub = (float("nan"), 0) if args.no_mujoco else mujoco_rate(n, args.periods,
-                                                                        args.threads, args.repeats)
-        rows.append((n, j, first, m, sub))
-        print(f"  batch {n}: jax {j:.3e} v-steps/s, mujoco {m:.3e} periods/s", flush=True)
+        j_run, work = jax_runner(n, args.periods)
+        t = time.perf_counter()
+        j_run()
+        first = time.perf_counter() - t
+        mujoco = {} if args.no_mujoco else {
+            k: mujoco_runner(n, args.periods, k) for k in (args.threads, 2 * args.threads)}
+        for run, _, _ in mujoco.values():
+            run()  # warm-up
+        times = {"jax": [], **{k: [] for k in mujoco}}
+        for _ in range(args.repeats):
+            times["jax"].append(_seconds(j_run))
+            for k, (run, _, _) in mujoco.items():
+                times[k].append(_seconds(run))
+        for _, _, close in mujoco.values():
+            close()
+        j = work / float(np.median(times["jax"]))
+        rates = {k: n * args.periods / float(np.median(times[k])) for k in mujoco}
+        best = max(rates, key=rates.get) if rates else None
+        m = rates[best] if best else float("nan")
+        sub = mujoco[best][1] if best else 0
+        rows.append((n, j, first, m, best, sub))
+        print(f"  batch {n}: jax {j:.3e} v-steps/s, mujoco "
+              + ", ".join(f"{r:.3e} ({k} threads)" for k, r in rates.items()) + " periods/s",
+              flush=True)
     print()
     print(f"{'batch':>7} {'JAX closed loop':>16} {'MuJoCo C plant':>15} {'ratio':>6} "
           f"{'JAX first call [s]':>19}")
     print(f"{'':>7} {'[v-steps/s]':>16} {'[periods/s]':>15}")
-    for n, j, first, m, sub in rows:
+    for n, j, first, m, best, sub in rows:
         print(f"{n:>7} {j:>16.3e} {m:>15.3e} {j / m:>6.1f} {first:>19.1f}")
-    if rows and rows[0][4]:
-        print(f"(MuJoCo: RK4, {rows[0][4]} steps of {2 / rows[0][4]:g} ms per period, "
-              f"{args.threads} threads, mujoco.rollout)")
+    if rows and rows[0][5]:
+        print(f"(MuJoCo: RK4, {rows[0][5]} steps of {2 / rows[0][5]:g} ms per period, "
+              f"mujoco.rollout, the faster thread count; JAX: {n_dev} device(s))")
 
 
 if __name__ == "__main__":

@@ -32,8 +32,8 @@ def _sweep(args) -> int:
         print(f"   gains: {sweep.describe_gains(spec)}")
         result = sweep.run_sweep(spec, out, resume=args.resume, force=args.force,
                                  progress=not args.quiet)
-        print(f"   {result.rows} rows in {result.seconds:.1f} s "
-              f"({result.variant_steps_per_s:.3g} variant-steps/s, compile included)")
+        print(f"   {result.rows} rows in {result.seconds:.1f} s: {result.compile_s:.1f} s "
+              f"compiling, then {result.variant_steps_per_s:.3g} variant-steps/s")
         if spec.stream:
             print("   [sweep] stream = true: no in-memory report; read results.parquet by "
                   "row groups")
@@ -93,7 +93,11 @@ def _export(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     from jaxmpc import reproduce, stability, tuning
 
-    parser = argparse.ArgumentParser(prog="jaxmpc", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="jaxmpc", description=__doc__.splitlines()[0],
+        epilog="Environment: JAXMPC_CACHE_DIR (compile cache folder, 'off' disables it); "
+               "JAXMPC_CPU_DEVICES (XLA CPU devices that sweep, report and replay shard their "
+               "chunks over; default 2 per core, 'off' = 1).")
     parser.add_argument("--no-cache", action="store_true",
                         help="no persistent compilation cache (default: $JAXMPC_CACHE_DIR, "
                              "else ~/.cache/jaxmpc; JAXMPC_CACHE_DIR=off also disables it)")
@@ -111,7 +115,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--chunk-size", type=int, help="variants per compiled call (overrides the spec)")
     p.add_argument("--no-replays", action="store_true",
                    help="leave the replays of the worst flagged rows out of report.html")
-    p.set_defaults(func=_sweep)
+    p.set_defaults(func=_sweep, sharded=True)
 
     p = sub.add_parser("report", help="summary table, plots and report.html of a results folder")
     p.add_argument("results")
@@ -119,7 +123,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--k", type=int, default=3,
                    help="worst rows of each flag replayed into report.html (default 3)")
     p.add_argument("--no-replays", action="store_true", help="no replays in report.html")
-    p.set_defaults(func=_report)
+    p.set_defaults(func=_report, sharded=True)
 
     p = sub.add_parser("replay", help="re-run rows of a results folder with traces, check "
                                       "them against the stored metrics and plot them")
@@ -135,7 +139,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overlay", action="store_true",
                    help="overlay the other controller on the same variant")
     p.add_argument("--out", help="figure folder (default: RESULTS/replays)")
-    p.set_defaults(func=_replay)
+    p.set_defaults(func=_replay, sharded=True)
 
     from jaxmpc import compare
 
@@ -163,9 +167,12 @@ def main(argv: list[str] | None = None) -> int:
     """Runs one subcommand; returns the exit status (2 for any input or output error)."""
     args = build_parser().parse_args(argv)
     from jaxmpc.core.cache import enable_compile_cache
+    from jaxmpc.core.devices import split_cpu
 
     enable_compile_cache(enabled=not args.no_cache)
     try:
+        if getattr(args, "sharded", False):  # sweeps and their replays shard their chunks
+            split_cpu()  # before any JAX operation; $JAXMPC_CPU_DEVICES overrides
         return int(args.func(args) or 0)
     except (ValueError, OSError) as e:  # SpecError and OutputError are ValueErrors
         print(f"jaxmpc: error: {e}", file=sys.stderr)

@@ -1,11 +1,11 @@
 """Sweeps: spec validation, batched == unbatched, resume after SIGKILL, sharding."""
 
+import json
 import os
 import signal
 import subprocess
 import sys
 import textwrap
-import time
 
 import jax
 import jax.numpy as jnp
@@ -133,8 +133,17 @@ def test_existing_output_needs_force(tmp_path):
 
 
 _RUNNER = """
-import sys
+import os, signal, sys
 from jaxmpc import sweep
+from jaxmpc.io import results as store
+if os.environ.get("KILL_AFTER_CHUNKS"):  # SIGKILL itself once that many chunks are written
+    write, written = store.write_chunk, []
+    def write_then_die(*args, **kwargs):
+        write(*args, **kwargs)
+        written.append(1)
+        if len(written) == int(os.environ["KILL_AFTER_CHUNKS"]):
+            os.kill(os.getpid(), signal.SIGKILL)
+    store.write_chunk = write_then_die
 spec = sweep.load_spec(sys.argv[1])
 sweep.run_sweep(spec, sys.argv[2], resume=len(sys.argv) > 3, progress=False)
 """
@@ -148,16 +157,13 @@ def _run(args, env=None, **kw):
 def test_sigkill_then_resume_is_bit_identical(tmp_path):
     spec_path = _write(tmp_path)
     reference = _run([spec_path, tmp_path / "ref"])
-    victim = _run([spec_path, tmp_path / "killed"])
-    chunks = tmp_path / "killed" / "chunks"
-    deadline = time.time() + 240
-    while time.time() < deadline and not (chunks.exists() and any(chunks.glob("*.parquet"))):
-        time.sleep(0.05)
-    victim.send_signal(signal.SIGKILL)
-    victim.wait()
+    # Killed between chunks 2 and 3 (of 4): deterministic, where a kill from outside
+    # races a sweep whose chunks take milliseconds once compiled.
+    victim = _run([spec_path, tmp_path / "killed"], env={"KILL_AFTER_CHUNKS": "2"})
+    assert victim.wait() == -signal.SIGKILL
     assert reference.wait() == 0
-    n_before = len(list(chunks.glob("*.parquet")))
-    assert 1 <= n_before < 4, "the kill should land mid-sweep (4 chunks in all)"
+    chunks = tmp_path / "killed" / "chunks"
+    assert len(list(chunks.glob("*.parquet"))) == 2
     assert not (tmp_path / "killed" / "results.parquet").exists()
     resumed = _run([spec_path, tmp_path / "killed", "--resume"])
     assert resumed.wait() == 0
@@ -166,19 +172,46 @@ def test_sigkill_then_resume_is_bit_identical(tmp_path):
     pd.testing.assert_frame_equal(a, b, check_exact=True)
 
 
+def _cli_sweep(spec_path, out, env):
+    cmd = [sys.executable, "-m", "jaxmpc.cli", "--no-cache", "sweep", str(spec_path), "--out",
+           str(out), "--quiet", "--no-replays"]
+    return subprocess.run(cmd, env={**os.environ, **env}, capture_output=True, text=True)
+
+
 def test_sharded_over_four_cpu_devices_matches_one(tmp_path):
+    # JAXMPC_CPU_DEVICES, the public knob: the CLI splits the CPU before JAX starts.
     spec_path = _write(tmp_path)
     x64 = {"JAX_ENABLE_X64": "1"}
-    env = {"XLA_FLAGS": "--xla_force_host_platform_device_count=4", **x64}
-    assert _run([spec_path, tmp_path / "four"], env=env).wait() == 0
-    assert _run([spec_path, tmp_path / "one"], env=x64).wait() == 0
-    meta = (tmp_path / "four" / "meta.json").read_text()
-    assert meta.count("TFRT_CPU") == 4 or meta.count("cpu") >= 4
-    a = pd.read_parquet(tmp_path / "four" / "results.parquet")
-    b = pd.read_parquet(tmp_path / "one" / "results.parquet")
+    for n in (4, 1):
+        done = _cli_sweep(spec_path, tmp_path / str(n), {"JAXMPC_CPU_DEVICES": str(n), **x64})
+        assert done.returncode == 0, done.stderr
+    meta = json.loads((tmp_path / "4" / "tiny" / "meta.json").read_text())
+    assert len(meta["devices"]) == 4 and meta["programs"] == 2  # mpc and pid, compiled together
+    a = pd.read_parquet(tmp_path / "4" / "tiny" / "results.parquet")
+    b = pd.read_parquet(tmp_path / "1" / "tiny" / "results.parquet")
     # Sharding splits the batch, not any per-variant arithmetic; a different
     # per-device batch may vectorise reductions differently: float64 ulps.
     pd.testing.assert_frame_equal(a, b, check_exact=False, rtol=1e-12)
+
+
+@pytest.mark.parametrize("value", ["0", "many", "100000"])
+def test_a_bad_cpu_device_count_is_refused_before_any_work(tmp_path, value):
+    done = _cli_sweep(_write(tmp_path), tmp_path / "out", {"JAXMPC_CPU_DEVICES": value})
+    assert done.returncode == 2
+    assert "JAXMPC_CPU_DEVICES" in done.stderr and "[1, 256]" in done.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_default_cpu_devices_reads_the_environment(monkeypatch):
+    from jaxmpc.core import devices
+
+    monkeypatch.delenv("JAXMPC_CPU_DEVICES", raising=False)
+    assert devices.default_cpu_devices() == devices.DEFAULT_PER_CORE * len(os.sched_getaffinity(0))
+    for value, n in (("off", 1), ("3", 3), (" 8 ", 8)):
+        monkeypatch.setenv("JAXMPC_CPU_DEVICES", value)
+        assert devices.default_cpu_devices() == n
+    # After JAX has started (it has, in this process), split_cpu changes nothing.
+    assert devices.split_cpu(3) == len(jax.devices("cpu"))
 
 
 def test_two_process_shares_assemble_the_same_table(tmp_path):

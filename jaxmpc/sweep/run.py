@@ -2,8 +2,11 @@
 
 Execution: variants run in fixed-size chunks through one jitted `vmap(rollout)` per
 (controller, static group), compiled once per spec and group, not per chunk (the
-last chunk of a group is padded). Chunks are sharded over all local devices along
-the variant axis. Each chunk is written atomically as its own Parquet file with a
+last chunk of a group is padded). All of a sweep's programs are compiled before
+the first chunk runs, side by side in threads (XLA compiles without the GIL), so
+a sweep of several controllers or groups waits for its slowest compile, not for
+their sum. Chunks are sharded over all local devices along the variant axis (on
+a CPU, `jaxmpc.core.devices` splits the cores into several devices). Each chunk is written atomically as its own Parquet file with a
 checksum (`jaxmpc.io.results`); `resume` verifies every finished chunk and
 recomputes a missing or corrupt one, so an interrupted sweep (Ctrl-C, SIGKILL, a
 truncated file) ends bit-identical to an uninterrupted one. The final table,
@@ -15,6 +18,7 @@ from __future__ import annotations
 
 import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterator
@@ -151,6 +155,29 @@ def make_chunk_runner(spec: SweepSpec, cfg: ro.LoopConfig):
     return jax.jit(jax.vmap(lambda values: ro.rollout(cfg, build_scenario(spec, cfg, base, values))))
 
 
+def compile_runners(spec: SweepSpec, jobs: list[Job], chunk: int, sharding=None,
+                    workers: int | None = None) -> dict:
+    """{(controller, static items): (compiled runner, LoopConfig)} for every program
+    `jobs` need, each lowered on its first job's chunk and compiled ahead of time,
+    `workers` at once (default: one per program, at most the usable cores)."""
+    first: dict = {}
+    for job in jobs:
+        first.setdefault((job.controller, tuple(job.static.items())), job)
+
+    def build(job: Job):
+        cfg = loop_config(spec, job.controller, job.static)
+        runner = make_chunk_runner(spec, cfg)
+        return runner.lower(chunk_values(spec, job.padded(chunk), sharding)).compile(), cfg
+
+    if not first:
+        return {}
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    workers = workers or max(1, min(len(first), cores or 1))
+    with ThreadPoolExecutor(workers) as pool:
+        built = list(pool.map(build, first.values()))
+    return dict(zip(first, built))
+
+
 def run_job(runner, spec: SweepSpec, job: Job, chunk: int, sharding=None) -> ro.Metrics:
     """The Metrics of `job`'s rows (numpy, traces included when the runner has them):
     the job padded to `chunk` through `runner` (`make_chunk_runner`), the padding dropped.
@@ -177,8 +204,12 @@ class SweepResult:
     table_path: Path | None
     rows: int
     seconds: float
+    """Wall time of the compiles and the chunks [s]."""
     variant_steps_per_s: float
+    """Simulated variant-steps per second of the chunks, compiles excluded."""
     recomputed: list
+    compile_s: float = 0.0
+    """Wall time of compiling every program (side by side) [s]."""
 
 
 def _metadata(spec: SweepSpec, chunk: int) -> dict:
@@ -258,17 +289,15 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, resume: bool = False, for
                 recomputed.append(job.file)
             todo.append(job)
         sharding = variant_sharding()
-        runners: dict = {}
         t0 = time.perf_counter()
+        runners = compile_runners(spec, todo, chunk, sharding)
+        compile_s = time.perf_counter() - t0
         done_steps = 0
         bar = tqdm(total=sum(len(j.rows) for j in todo), unit="variant", disable=not progress,
                    desc=spec.name)
         for job in todo:
-            cfg = loop_config(spec, job.controller, job.static)
-            key = (job.controller, tuple(job.static.items()))
-            if key not in runners:
-                runners[key] = make_chunk_runner(spec, cfg)
-            metrics = run_job(runners[key], spec, job, chunk, sharding)
+            runner, cfg = runners[(job.controller, tuple(job.static.items()))]
+            metrics = run_job(runner, spec, job, chunk, sharding)
             n = len(job.rows)
             store.write_chunk(chunks_dir / job.file,
                               lambda p, job=job, m=metrics, cfg=cfg: _write_rows(p, spec, job, m, cfg))
@@ -279,9 +308,10 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, resume: bool = False, for
         table_path = _assemble(out, spec, chunk)
         # This run's wall time, compile and assembly included (of this process's share).
         store.write_json(out / "meta.json", {**meta, "wall_time_s": time.perf_counter() - start,
+                                             "compile_s": compile_s, "programs": len(runners),
                                              "finished": table_path is not None})
     return SweepResult(out, table_path, spec.n_variants * len(spec.controllers), seconds,
-                       done_steps / max(seconds, 1e-9), recomputed)
+                       done_steps / max(seconds - compile_s, 1e-9), recomputed, compile_s)
 
 
 def _write_rows(path: Path, spec: SweepSpec, job: Job, metrics: ro.Metrics,
@@ -322,5 +352,5 @@ def _assemble(out: Path, spec: SweepSpec, chunk: int) -> Path | None:
 
 
 __all__ = ["Job", "METRIC_COLUMNS", "STATUSES", "SweepResult", "check_size", "chunk_size",
-           "chunk_values", "make_chunk_runner", "metric_columns", "plan", "projected_size",
+           "chunk_values", "compile_runners", "make_chunk_runner", "metric_columns", "plan", "projected_size",
            "run_job", "run_sweep", "variant_sharding"]
