@@ -89,8 +89,11 @@ def main() -> None:
                 rates["plant-" + backend] = _plant_only(cfg, ro.default_scenario(cfg), n,
                                                         args.repeats)
             rows.append((plant, n, rates))
-            print(f"  {plant} batch {n}: jax {rates['jax'][0]:.3g}, mjx {rates['mjx'][0]:.3g} "
-                  "variant-steps/s", flush=True)
+            print(f"  {plant} batch {n}: closed loop jax {rates['jax'][0]:.3g}, mjx "
+                  f"{rates['mjx'][0]:.3g}; plant only jax {rates['plant-jax'][0]:.3g}, mjx "
+                  f"{rates['plant-mjx'][0]:.3g} variant-steps/s (compiles "
+                  + "/".join(f"{rates[k][2]:.0f}" for k in ("jax", "plant-jax", "mjx", "plant-mjx"))
+                  + " s)", flush=True)
     print()
     print(f"{'plant':<12} {'what':<11} {'batch':>7} {'jax v-steps/s':>14} {'mjx v-steps/s':>14} "
           f"{'jax/mjx':>8} {'jax step [us]':>14} {'mjx step [us]':>14} "

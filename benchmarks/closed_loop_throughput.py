@@ -57,7 +57,8 @@ def main() -> None:
                 raise
             rate = n * cfg.n_steps / t
             rows.append((plant, n, cfg.n_steps, rate, t, first))
-            print(f"  {plant} batch {n}: {rate:.3e} variant-steps/s", flush=True)
+            print(f"  {plant} batch {n}: {rate:.3e} variant-steps/s (run {t:.2f} s, first call "
+                  f"{first:.1f} s)", flush=True)
     print()
     print(f"{'plant':<12} {'batch':>9} {'steps':>6} {'v-steps/s':>11} {'target':>9} "
           f"{'run [s]':>8} {'first call [s]':>15}")

@@ -1,13 +1,15 @@
 #!/usr/bin/env bash
-# One lent-GPU session (issue 13): about 9 minutes in all, every step time-capped.
-#   bash benchmarks/gpu_run.sh                 # on the GPU machine (logs to $OUT)
-#   JAXMPC_SMOKE=1 JAX_PLATFORMS=cpu bash benchmarks/gpu_run.sh   # smoke test on a CPU
-# 1. installs the MuJoCo wheels of .whl/ (fetch them first with ../shared/tools/gpu-wheels.sh);
-# 2. prints the card; 3. closed-loop throughput of both plants, batch 1e4 .. 1e6 (stops at OOM);
-# 4. JAX vs MJX on the GPU (plant only and closed loop); 5. the per-stage cost table;
-# 6. wall time of `jaxmpc sweep` on sweeps/hp_mismatch_payload.toml (105k) and
-#    sweeps/gpu_million.toml (1.2M), each capped (a capped run's log shows its progress);
-# 7. the CPU ratio against MuJoCo C on two pinned host cores (idle, unlike the project's CPU).
+# One lent-GPU session (issue 13), every step time-capped; STEPS picks a subset.
+#   bash benchmarks/gpu_run.sh                                  # all steps, about 9 minutes
+#   STEPS="loop_robot sweep_105k" bash benchmarks/gpu_run.sh    # some steps
+#   JAXMPC_SMOKE=1 JAX_PLATFORMS=cpu bash benchmarks/gpu_run.sh  # smoke test on a CPU
+# Steps: device (always); loop (closed-loop throughput of both plants, batch 1e4 .. 1e6,
+# stops at OOM) or loop_robot (the robot only, 1e5 .. 1e6); backend (JAX vs MJX, plant
+# only and closed loop, both plants) or backend_robot; stages (per-stage costs);
+# sweep_105k (`jaxmpc sweep` of sweeps/hp_mismatch_payload.toml, then once more with the
+# compile cache warm: sweep_105k_warm); sweep_1m (sweeps/gpu_million.toml); cpu_ratio
+# (closed loop vs MuJoCo C on two pinned host cores).
+# The MuJoCo wheels come from .whl/ (fetch them with ../shared/tools/gpu-wheels.sh).
 # Targets on one H100: robot >= 2e8 variant-steps/s, pendulum >= 2e9, 105k sweep < 60 s.
 set -uo pipefail
 export PYTHONUNBUFFERED=1 OUT=${OUT:-/tmp/out}
@@ -18,10 +20,12 @@ if ls .whl/*.whl >/dev/null 2>&1; then
 else
   echo "no .whl/ folder: using the installed mujoco (if any)"; export PYTHONPATH=$PWD
 fi
-# One persistent compile cache for every step (the sweeps reuse the benchmarks' compiles).
+# One persistent compile cache for every step (a warm rerun reads it).
 export JAXMPC_CACHE_DIR=${JAXMPC_CACHE_DIR:-/tmp/jaxmpc_cache}
 SMOKE=${JAXMPC_SMOKE:-0}
+STEPS=${STEPS:-"loop backend stages sweep_105k sweep_1m cpu_ratio"}
 log() { echo; echo "=== $1 ($(date +%T))" | tee -a "$OUT/summary.txt"; }
+quiet() { grep --line-buffered -v "import warp"; }
 t0=$(date +%s)
 
 log "device"
@@ -30,43 +34,49 @@ log "device"
 python3 -c "import jax; print(jax.__version__, jax.devices())" 2>&1 | tee -a "$OUT/gpu.txt"
 
 if [ "$SMOKE" != "0" ]; then
-  B_LOOP="16 64"; B_BACKEND="16"; B_STAGE=64; CAP=(60 60 60 60 60 60)
+  B_LOOP="16 64"; B_ROBOT="16 64"; B_BACKEND="16"; B_STAGE=64; SWEEP=sweeps/demo_pendulum.toml
+  declare -A CAP=([loop]=60 [backend]=60 [stages]=60 [sweep]=60 [warm]=60 [sweep_1m]=60 [cpu]=60)
 else
-  B_LOOP="10000 100000 1000000"; B_BACKEND="16384 131072"; B_STAGE=131072
-  CAP=(120 100 60 90 120 75)   # s; 565 in all, under the 600 s a lent call may run
+  B_LOOP="10000 100000 1000000"; B_ROBOT="100000 300000 1000000"; B_BACKEND="16384 131072"
+  B_STAGE=1000000; SWEEP=sweeps/hp_mismatch_payload.toml
+  declare -A CAP=([loop]=130 [backend]=120 [stages]=70 [sweep]=150 [warm]=70 [sweep_1m]=120 [cpu]=75)
 fi
-
-log "closed-loop throughput, both plants"
-timeout ${CAP[0]} python3 benchmarks/closed_loop_throughput.py --batches $B_LOOP \
-  2>&1 | grep -v "import warp" | tee "$OUT/closed_loop_throughput.txt"
-
-log "JAX vs MJX (closed loop and plant only)"
-timeout ${CAP[1]} python3 benchmarks/backend_throughput.py --gpu --batches $B_BACKEND \
-  --duration 0.1 --repeats 2 2>&1 | grep -v "import warp" | tee "$OUT/backend_throughput.txt"
-
-log "per-stage costs"
-timeout ${CAP[2]} python3 benchmarks/stage_costs.py --batch $B_STAGE 2>&1 \
-  | grep -v "import warp" | tee "$OUT/stage_costs.txt"
 
 sweep() {  # name spec cap
   local s=$(date +%s)
   timeout -s INT "$3" python3 -m jaxmpc.cli sweep "$2" --out /tmp/gpu_res --force 2>&1 \
-    | tr '\r' '\n' | grep -v "import warp" | tail -n 25 | tee "$OUT/$1.txt"
+    | tr '\r' '\n' | quiet > "$OUT/$1.log"
   local rc=${PIPESTATUS[0]}
+  grep -v "%|" "$OUT/$1.log" | tail -n 30 | tee "$OUT/$1.txt"
   echo "$1: wall $(( $(date +%s) - s )) s, rc $rc (124/130: hit the ${3} s cap)" \
     | tee -a "$OUT/$1.txt" "$OUT/summary.txt"
 }
-if [ "$SMOKE" != "0" ]; then
-  log "sweep (smoke: the demo pendulum spec)"
-  sweep demo_pendulum sweeps/demo_pendulum.toml ${CAP[3]}
-else
-  log "sweep hp_mismatch_payload (105k variants)"
-  sweep hp_mismatch_payload sweeps/hp_mismatch_payload.toml ${CAP[3]}
-  log "sweep gpu_million (1.2M variants)"
-  sweep gpu_million sweeps/gpu_million.toml ${CAP[4]}
-fi
-log "closed loop vs MuJoCo C on 2 pinned host cores (JAX on the CPU; an idle machine)"
-JAX_PLATFORMS=cpu timeout ${CAP[5]} taskset -c 0,1 python3 benchmarks/closed_loop_vs_mujoco.py \
-  --threads 2 $([ "$SMOKE" != "0" ] && echo "--batches 32") 2>&1 | grep -v "import warp" \
-  | tee "$OUT/closed_loop_vs_mujoco_cpu2.txt"
+
+for step in $STEPS; do case $step in
+loop) log "closed-loop throughput, both plants"
+  timeout ${CAP[loop]} python3 benchmarks/closed_loop_throughput.py --batches $B_LOOP 2>&1 \
+    | quiet | tee "$OUT/closed_loop_throughput.txt" ;;
+loop_robot) log "closed-loop throughput, robot"
+  timeout ${CAP[loop]} python3 benchmarks/closed_loop_throughput.py --plants cable_robot \
+    --batches $B_ROBOT 2>&1 | quiet | tee "$OUT/closed_loop_throughput_robot.txt" ;;
+backend|backend_robot) log "JAX vs MJX (closed loop and plant only)"
+  plants=$([ "$step" = backend_robot ] && echo "--plants cable_robot")
+  timeout ${CAP[backend]} python3 benchmarks/backend_throughput.py --gpu --batches $B_BACKEND \
+    $plants --duration 0.1 --repeats 2 2>&1 | quiet | tee "$OUT/$step.txt" ;;
+stages) log "per-stage costs"
+  timeout ${CAP[stages]} python3 benchmarks/stage_costs.py --batch $B_STAGE 2>&1 | quiet \
+    | tee "$OUT/stage_costs.txt" ;;
+sweep_105k) log "sweep $SWEEP, cold cache"
+  sweep sweep_105k "$SWEEP" ${CAP[sweep]} ;;
+sweep_105k_warm) log "sweep $SWEEP, warm cache"
+  sweep sweep_105k_warm "$SWEEP" ${CAP[warm]} ;;
+sweep_1m) log "sweep gpu_million (1.2M variants)"
+  sweep gpu_million $([ "$SMOKE" != "0" ] && echo "$SWEEP" || echo sweeps/gpu_million.toml) \
+    ${CAP[sweep_1m]} ;;
+cpu_ratio) log "closed loop vs MuJoCo C on 2 pinned host cores (JAX on the CPU)"
+  JAX_PLATFORMS=cpu timeout ${CAP[cpu]} taskset -c 0,1 python3 benchmarks/closed_loop_vs_mujoco.py \
+    --threads 2 $([ "$SMOKE" != "0" ] && echo "--batches 32") 2>&1 | quiet \
+    | tee "$OUT/closed_loop_vs_mujoco_cpu2.txt" ;;
+*) echo "unknown step $step" ;;
+esac; done
 echo "total $(( $(date +%s) - t0 )) s" | tee -a "$OUT/summary.txt"

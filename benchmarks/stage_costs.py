@@ -161,7 +161,7 @@ def main() -> None:
         t, first = median_time(_timed(f, args.inner), sc, x, repeats=args.repeats)
         per = t / (n * args.inner)
         rows.append((name, per, first))
-        print(f"  {name}: {per * 1e6:.3f} us/variant-step (first call {first:.1f} s)", flush=True)
+        print(f"  {name}: {per * 1e6:.4g} us/variant-step (first call {first:.1f} s)", flush=True)
     run = jax.jit(jax.vmap(partial(ro.rollout, cfg)))
     t, first = median_time(run, sc, repeats=max(2, args.repeats // 2))
     roll = t / (n * cfg.n_steps)
@@ -170,9 +170,9 @@ def main() -> None:
     print(f"{'stage':<10} {'us/v-step':>10} {'evals/s':>10} {'share':>7} {'first call [s]':>15}")
     for name, per, first_s in rows:
         share = f"{per / total:7.1%}" if name != "loop_step" and total else " " * 7
-        print(f"{name:<10} {per * 1e6:>10.3f} {1 / per:>10.3e} {share} {first_s:>15.1f}")
-    print(f"{'sum':<10} {total * 1e6:>10.3f} {1 / total if total else 0:>10.3e}")
-    print(f"{'rollout':<10} {roll * 1e6:>10.3f} {1 / roll:>10.3e} {'':>7} {first:>15.1f}"
+        print(f"{name:<10} {per * 1e6:>10.4g} {1 / per:>10.3e} {share} {first_s:>15.1f}")
+    print(f"{'sum':<10} {total * 1e6:>10.4g} {1 / total if total else 0:>10.3e}")
+    print(f"{'rollout':<10} {roll * 1e6:>10.4g} {1 / roll:>10.3e} {'':>7} {first:>15.1f}"
           f"   (vmap(rollout), {cfg.n_steps} steps, per variant-step)")
 
 

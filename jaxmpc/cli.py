@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
+import time
 
 
 def _sweep(args) -> int:
@@ -38,10 +39,12 @@ def _sweep(args) -> int:
             print("   [sweep] stream = true: no in-memory report; read results.parquet by "
                   "row groups")
             continue
+        t0 = time.perf_counter()
         text, pngs = report.report(out, replays=not args.no_replays)
         print(text)
         for p in pngs:
             print(f"   wrote {p}")
+        print(f"   report in {time.perf_counter() - t0:.1f} s")
     return 0
 
 
