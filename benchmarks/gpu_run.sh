@@ -37,7 +37,7 @@ if [ "$SMOKE" != "0" ]; then
   B_LOOP="16 64"; B_ROBOT="16 64"; B_BACKEND="16"; B_STAGE=64; SWEEP=sweeps/demo_pendulum.toml
   declare -A CAP=([loop]=60 [backend]=60 [stages]=60 [sweep]=60 [warm]=60 [sweep_1m]=60 [cpu]=60)
 else
-  B_LOOP="10000 100000 1000000"; B_ROBOT="100000 300000 1000000"; B_BACKEND="16384 131072"
+  B_LOOP="10000 100000 1000000"; B_ROBOT="300000 1000000"; B_BACKEND="16384 131072"
   B_STAGE=1000000; SWEEP=sweeps/hp_mismatch_payload.toml
   declare -A CAP=([loop]=130 [backend]=120 [stages]=70 [sweep]=150 [warm]=70 [sweep_1m]=120 [cpu]=75)
 fi
