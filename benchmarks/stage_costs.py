@@ -18,6 +18,15 @@ moves with the loop index (so nothing is hoisted), median of `--repeats`
 calls. Prints us per variant-step, evaluations per second and the share of
 the sum of stages.
 
+`--cost` adds XLA's own count for each stage's compiled executable on this
+device (`compiled.cost_analysis()`: flops and bytes accessed, per variant) and,
+on a card in CARD_LIMITS, the roofline time max(flops / peak flop/s, bytes /
+peak bandwidth) next to the measured time: a stage far above its roofline is
+bound by neither (launches, loop overhead, occupancy). XLA counts a loop's body
+once, so the plant's RK4 `lax.scan` counts one of its four stages: the plant
+and loop_step rows add the other three (RK4_STAGES; on a CPU this equals the
+count with the stages unrolled, 3.16e4 flops per variant-step).
+
 Usage:
   python benchmarks/stage_costs.py                        # batch 2048, float32
   python benchmarks/stage_costs.py --batch 65536          # GPU
@@ -116,6 +125,23 @@ def _stages(cfg: ro.LoopConfig):
                 tensions=tensions, loop_step=loop_step)
 
 
+CARD_LIMITS = {  # device_kind: (fp32 non-tensor flop/s, memory bandwidth B/s), vendor sheets
+    "NVIDIA H100 80GB HBM3": (67e12, 3.35e12),
+    "NVIDIA H100 PCIe": (51e12, 2.0e12),
+    "NVIDIA H200": (67e12, 4.8e12),
+}
+RK4_STAGES = 4
+
+
+def _cost(f, sc, x, n: int) -> tuple[float, float]:
+    """(flops, bytes accessed) per variant of one evaluation, from XLA's cost analysis."""
+    dt = sc.model.mass.dtype
+    g = jax.jit(jax.vmap(lambda s, xx: f(s, xx, jnp.zeros((), dt))))
+    c = g.lower(sc, x).compile().cost_analysis()
+    c = (c[0] if isinstance(c, (list, tuple)) else c) or {}
+    return float(c.get("flops", np.nan)) / n, float(c.get("bytes accessed", np.nan)) / n
+
+
 def _timed(f, inner: int):
     """jit(vmap) of f, run `inner` times in a fori_loop; returns the reduction."""
 
@@ -142,6 +168,8 @@ def main() -> None:
                     help="control periods of the reference rollout")
     ap.add_argument("--x64", action="store_true")
     ap.add_argument("--stages", nargs="*", help="subset of stage names")
+    ap.add_argument("--cost", action="store_true",
+                    help="XLA's flops and bytes per stage, and the card's roofline time")
     args = ap.parse_args()
     if args.x64:
         jax.config.update("jax_enable_x64", True)
@@ -160,20 +188,39 @@ def main() -> None:
             continue
         t, first = median_time(_timed(f, args.inner), sc, x, repeats=args.repeats)
         per = t / (n * args.inner)
-        rows.append((name, per, first))
-        print(f"  {name}: {per * 1e6:.4g} us/variant-step (first call {first:.1f} s)", flush=True)
+        cost = _cost(f, sc, x, n) if args.cost else (np.nan, np.nan)
+        if args.cost and name == "plant":  # its RK4 scan body, counted once, runs 4 times
+            plant_once = cost
+            cost = (cost[0] * RK4_STAGES, cost[1] * RK4_STAGES)
+        if args.cost and name == "loop_step" and "plant_once" in locals():
+            cost = tuple(c + (RK4_STAGES - 1) * o for c, o in zip(cost, plant_once))
+        rows.append((name, per, first, cost))
+        print(f"  {name}: {per * 1e6:.4g} us/variant-step (first call {first:.1f} s)"
+              + (f"; XLA: {cost[0]:.3g} flops, {cost[1]:.3g} bytes per variant" if args.cost
+                 else ""), flush=True)
     run = jax.jit(jax.vmap(partial(ro.rollout, cfg)))
     t, first = median_time(run, sc, repeats=max(2, args.repeats // 2))
     roll = t / (n * cfg.n_steps)
-    total = sum(per for name, per, _ in rows if name != "loop_step")
+    total = sum(per for name, per, _, _ in rows if name != "loop_step")
+    limits = CARD_LIMITS.get(jax.devices()[0].device_kind)
     print()
-    print(f"{'stage':<10} {'us/v-step':>10} {'evals/s':>10} {'share':>7} {'first call [s]':>15}")
-    for name, per, first_s in rows:
+    head = f"{'stage':<10} {'us/v-step':>10} {'evals/s':>10} {'share':>7} {'first call [s]':>15}"
+    if args.cost:
+        head += f" {'flops/var':>10} {'bytes/var':>10} {'roofline us':>12} {'x roofline':>11}"
+    print(head)
+    for name, per, first_s, (flops, nbytes) in rows:
         share = f"{per / total:7.1%}" if name != "loop_step" and total else " " * 7
-        print(f"{name:<10} {per * 1e6:>10.4g} {1 / per:>10.3e} {share} {first_s:>15.1f}")
+        line = f"{name:<10} {per * 1e6:>10.4g} {1 / per:>10.3e} {share} {first_s:>15.1f}"
+        if args.cost:
+            roof = max(flops / limits[0], nbytes / limits[1]) if limits else np.nan
+            line += f" {flops:>10.3g} {nbytes:>10.3g} {roof * 1e6:>12.3g} {per / roof:>11.1f}"
+        print(line)
     print(f"{'sum':<10} {total * 1e6:>10.4g} {1 / total if total else 0:>10.3e}")
     print(f"{'rollout':<10} {roll * 1e6:>10.4g} {1 / roll:>10.3e} {'':>7} {first:>15.1f}"
           f"   (vmap(rollout), {cfg.n_steps} steps, per variant-step)")
+    if args.cost:
+        print(f"(card limits {limits if limits else 'unknown for this device'}: fp32 flop/s, "
+              f"bytes/s; XLA counts a loop body once: the plant's RK4 stage is counted {RK4_STAGES} times in the plant and loop_step rows)")
 
 
 if __name__ == "__main__":
