@@ -39,7 +39,7 @@ if [ "$SMOKE" != "0" ]; then
 else
   B_LOOP="10000 100000 1000000"; B_ROBOT="300000 1000000"; B_BACKEND="16384 131072"
   B_STAGE=1000000; SWEEP=sweeps/hp_mismatch_payload.toml
-  declare -A CAP=([loop]=130 [backend]=120 [stages]=70 [sweep]=150 [warm]=70 [sweep_1m]=120 [cpu]=75)
+  declare -A CAP=([loop]=130 [backend]=100 [stages]=90 [sweep]=140 [warm]=70 [sweep_1m]=120 [cpu]=75)
 fi
 
 sweep() {  # name spec cap
@@ -64,7 +64,7 @@ backend|backend_robot) log "JAX vs MJX (closed loop and plant only)"
   timeout ${CAP[backend]} python3 benchmarks/backend_throughput.py --gpu --batches $B_BACKEND \
     $plants --duration 0.1 --repeats 2 2>&1 | quiet | tee "$OUT/$step.txt" ;;
 stages) log "per-stage costs"
-  timeout ${CAP[stages]} python3 benchmarks/stage_costs.py --batch $B_STAGE 2>&1 | quiet \
+  timeout ${CAP[stages]} python3 benchmarks/stage_costs.py --batch $B_STAGE --cost 2>&1 | quiet \
     | tee "$OUT/stage_costs.txt" ;;
 sweep_105k) log "sweep $SWEEP, cold cache"
   sweep sweep_105k "$SWEEP" ${CAP[sweep]} ;;
