@@ -86,8 +86,10 @@ def replay_flagged(folder: Path, k: int, out_dir: Path) -> tuple[dict, list[str]
         replayer = Replayer(folder, say=notes.append)
         flagged = flagged_rows(replayer.table, k)
         done = {}
+        rows_to_replay = sorted({r for rows in flagged.values() for r in rows})
+        replayer.prepare(rows_to_replay)  # their programs compile side by side
         # In table order, so the rows of one chunk share one run.
-        for row in sorted({r for rows in flagged.values() for r in rows}):
+        for row in rows_to_replay:
             r = replayer.replay(row)
             done[row] = (r, replay_figure(r, out_dir / f"row_{row}.png"))
     except (ValueError, OSError) as e:

@@ -37,8 +37,8 @@ import numpy as np
 from jaxmpc import rollout as ro
 from jaxmpc.io.results import MARKER, load_table, machine_metadata
 from jaxmpc.io.toml import parse_toml
-from jaxmpc.sweep.run import (METRIC_COLUMNS, Job, make_chunk_runner, metric_columns, plan,
-                              run_job, variant_sharding)
+from jaxmpc.sweep.run import (METRIC_COLUMNS, Job, compile_runners, make_chunk_runner,
+                              metric_columns, plan, run_job, variant_sharding)
 from jaxmpc.sweep.spec import SweepSpec, loop_config, parse_spec
 
 LOWER_IS_WORSE = ("min_tension",)
@@ -264,17 +264,32 @@ class Replayer:
         itemsize = np.dtype(jnp.result_type(float)).itemsize
         return self.chunk * cfg.n_steps * (1 + 4 * cfg.n_joints + 6) * itemsize
 
+    def _check_trace_memory(self, job: Job) -> None:
+        cfg = loop_config(self.spec, job.controller, job.static, traces=True)
+        if self.trace_bytes(cfg) > self.max_trace_bytes:
+            raise ValueError(
+                f"replay: the traces of a chunk of {self.chunk} variants take "
+                f"{self.trace_bytes(cfg) / 2**30:.3g} GiB, over max_trace_bytes = "
+                f"{self.max_trace_bytes / 2**30:.3g} GiB; the exact replay runs the "
+                "sweep's whole chunk: replay on a machine with the memory, or raise the limit")
+
+    def prepare(self, rows) -> None:
+        """Compiles, side by side, every program that replaying `rows` will need."""
+        df = self.table
+        jobs = [self.job_of(str(df.at[int(r), "controller"]), int(df.at[int(r), "variant"]))
+                for r in rows]
+        jobs = [j for j in jobs if (j.controller, tuple(j.static.items())) not in self._runners]
+        for job in jobs:
+            self._check_trace_memory(job)
+        self._runners.update(compile_runners(self.spec, jobs, self.chunk, variant_sharding(),
+                                             traces=True))
+
     def run(self, job: Job) -> tuple[ro.Metrics, ro.LoopConfig]:
         """`job` through the sweep's function shape, traces on (cached)."""
         key = (job.controller, tuple(job.static.items()))
         if key not in self._runners:
+            self._check_trace_memory(job)
             cfg = loop_config(self.spec, job.controller, job.static, traces=True)
-            if self.trace_bytes(cfg) > self.max_trace_bytes:
-                raise ValueError(
-                    f"replay: the traces of a chunk of {self.chunk} variants take "
-                    f"{self.trace_bytes(cfg) / 2**30:.3g} GiB, over max_trace_bytes = "
-                    f"{self.max_trace_bytes / 2**30:.3g} GiB; the exact replay runs the "
-                    "sweep's whole chunk: replay on a machine with the memory, or raise the limit")
             self._runners[key] = (make_chunk_runner(self.spec, cfg), cfg)
         runner, cfg = self._runners[key]
         run_key = (job.controller, job.rows.start)

@@ -156,16 +156,17 @@ def make_chunk_runner(spec: SweepSpec, cfg: ro.LoopConfig):
 
 
 def compile_runners(spec: SweepSpec, jobs: list[Job], chunk: int, sharding=None,
-                    workers: int | None = None) -> dict:
+                    workers: int | None = None, **changes) -> dict:
     """{(controller, static items): (compiled runner, LoopConfig)} for every program
     `jobs` need, each lowered on its first job's chunk and compiled ahead of time,
-    `workers` at once (default: one per program, at most the usable cores)."""
+    `workers` at once (default: one per program, at most the usable cores).
+    `changes` go to every LoopConfig (the replay's `traces=True`)."""
     first: dict = {}
     for job in jobs:
         first.setdefault((job.controller, tuple(job.static.items())), job)
 
     def build(job: Job):
-        cfg = loop_config(spec, job.controller, job.static)
+        cfg = loop_config(spec, job.controller, job.static, **changes)
         runner = make_chunk_runner(spec, cfg)
         return runner.lower(chunk_values(spec, job.padded(chunk), sharding)).compile(), cfg
 
