@@ -1,12 +1,14 @@
-"""The robot closed loop on one CPU split into 1, 2, 4, ... XLA devices, one process.
+"""The robot closed loop on one CPU split into 1, 2, 4, ... XLA devices.
 
-`jaxmpc.core.devices.split_cpu` asks XLA for `max(--devices)` CPU devices; each row
-shards the same batch (position MPC, FK, terms, RK4 x 2, float32) over the first k
-of them, as `jaxmpc sweep` shards its chunks. The rows are timed in alternation,
-`--repeats` rounds (medians, and the best round), so a change of load hits every
-row alike. The last column is the largest relative difference of any variant's
-summed squared error from the one-device run: splitting changes how XLA vectorises
-a shorter batch, not the arithmetic of a variant (round-off only).
+Each device count runs in its own process (`jaxmpc.core.devices.split_cpu(k)`, as
+`jaxmpc sweep` starts): in one process with 8 devices, a batch on 1 of them ran at
+half the speed of a 1-device process, so the counts cannot share a process. The
+processes run in alternation, `--rounds` rounds, each timing `--repeats` runs of
+the same batch (position MPC, FK, terms, RK4 x 2, float32) sharded over its
+devices; the compile cache makes every round after the first cheap. Prints the
+median and best rate per count and the largest relative difference of any
+variant's summed squared error from the one-device run (splitting changes how XLA
+vectorises a shorter batch, not the arithmetic of a variant: round-off only).
 
 Usage:
   python benchmarks/cpu_devices.py                       # batch 2048, 1 2 4 8 devices
@@ -17,20 +19,48 @@ Usage:
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import subprocess
 import sys
+import tempfile
 import time
 from functools import partial
 from pathlib import Path
 
-import jax
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from _bench import SMOKE, batched_scenario, device_line  # noqa: E402
+from _bench import SMOKE  # noqa: E402
 
-from jaxmpc import rollout as ro  # noqa: E402
-from jaxmpc.core.devices import split_cpu  # noqa: E402
+
+def worker(k: int, batch: int, periods: int, repeats: int, out: str) -> None:
+    """One process: k devices; writes {seconds: [...], sse: [...]} to `out`."""
+    from jaxmpc.core.devices import split_cpu
+
+    split_cpu(k)
+    import jax
+
+    from _bench import batched_scenario
+    from jaxmpc import rollout as ro
+    from jaxmpc.core.cache import enable_compile_cache
+
+    enable_compile_cache()
+    cfg = ro.LoopConfig(plant="cable_robot", task="position", controller="mpc",
+                        duration=periods * 2e-3)
+    mesh = jax.sharding.Mesh(np.asarray(jax.devices()), ("variants",))
+    sc = jax.device_put(batched_scenario(ro.default_scenario(cfg), batch),
+                        jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("variants")))
+    f = jax.jit(jax.vmap(partial(ro.rollout, cfg)))
+    sse = np.asarray(jax.block_until_ready(f(sc)).sse)
+    seconds = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(f(sc))
+        seconds.append(time.perf_counter() - t)
+    Path(out).write_text(json.dumps({"seconds": seconds, "sse": sse.tolist(),
+                                     "work": batch * cfg.n_steps, "devices": len(jax.devices())}))
 
 
 def main() -> None:
@@ -39,41 +69,40 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=64 if SMOKE else 2048)
     ap.add_argument("--devices", type=int, nargs="*", default=[1, 2, 4, 8])
     ap.add_argument("--periods", type=int, default=10 if SMOKE else 150)
-    ap.add_argument("--repeats", type=int, default=2 if SMOKE else 9)
+    ap.add_argument("--rounds", type=int, default=1 if SMOKE else 3)
+    ap.add_argument("--repeats", type=int, default=1 if SMOKE else 3)
+    ap.add_argument("--worker", type=int, help=argparse.SUPPRESS)
+    ap.add_argument("--worker-out", help=argparse.SUPPRESS)
     args = ap.parse_args()
-    have = split_cpu(max(args.devices))
-    counts = [k for k in args.devices if k <= have and args.batch % k == 0]
-    print(device_line())
-    print(f"robot position MPC, batch {args.batch}, {args.periods} periods, float32; "
-          f"{args.repeats} alternating rounds")
-    cfg = ro.LoopConfig(plant="cable_robot", task="position", controller="mpc",
-                        duration=args.periods * 2e-3)
-    base = batched_scenario(ro.default_scenario(cfg), args.batch)
-    runs = {}
-    for k in counts:
-        mesh = jax.sharding.Mesh(np.asarray(jax.devices()[:k]), ("variants",))
-        sc = jax.device_put(base, jax.sharding.NamedSharding(
-            mesh, jax.sharding.PartitionSpec("variants")))
-        f = jax.jit(jax.vmap(partial(ro.rollout, cfg)))
-        t = time.perf_counter()
-        sse = np.asarray(jax.block_until_ready(f(sc)).sse)
-        runs[k] = (f, sc, sse, time.perf_counter() - t)
-    times = {k: [] for k in runs}
-    for _ in range(args.repeats):
-        for k, (f, sc, _, _) in runs.items():
-            t = time.perf_counter()
-            jax.block_until_ready(f(sc))
-            times[k].append(time.perf_counter() - t)
-    work = args.batch * cfg.n_steps
-    one = runs[counts[0]][2]
+    if args.worker:
+        return worker(args.worker, args.batch, args.periods, args.repeats, args.worker_out)
+    counts = [k for k in args.devices if args.batch % k == 0]
+    cores = len(os.sched_getaffinity(0))
+    print(f"robot position MPC, batch {args.batch}, {args.periods} periods, float32, {cores} "
+          f"cores; one process per device count, {args.rounds} alternating rounds x "
+          f"{args.repeats} runs")
+    seconds = {k: [] for k in counts}
+    sse, work = {}, 0
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(args.rounds):
+            for k in counts:
+                out = Path(tmp) / f"{k}.json"
+                subprocess.run([sys.executable, __file__, "--worker", str(k), "--worker-out",
+                                str(out), "--batch", str(args.batch), "--periods",
+                                str(args.periods), "--repeats", str(args.repeats)], check=True,
+                               stderr=subprocess.DEVNULL)
+                r = json.loads(out.read_text())
+                seconds[k] += r["seconds"]
+                sse[k], work = np.asarray(r["sse"]), r["work"]
+    one = sse[counts[0]]
+    ref = work / np.median(seconds[counts[0]])
     print()
     print(f"{'devices':>7} {'median v-steps/s':>17} {'best v-steps/s':>15} {'vs first':>9} "
-          f"{'first call [s]':>15} {'max rel. diff':>14}")
-    for k, (_, _, sse, first) in runs.items():
-        med, best = work / np.median(times[k]), work / np.min(times[k])
-        ref = work / np.median(times[counts[0]])
-        diff = float(np.max(np.abs(sse - one) / np.maximum(np.abs(one), 1e-30)))
-        print(f"{k:>7} {med:>17.3e} {best:>15.3e} {med / ref:>9.2f} {first:>15.1f} {diff:>14.1e}")
+          f"{'max rel. diff':>14}")
+    for k in counts:
+        med, best = work / np.median(seconds[k]), work / np.min(seconds[k])
+        diff = float(np.max(np.abs(sse[k] - one) / np.maximum(np.abs(one), 1e-30)))
+        print(f"{k:>7} {med:>17.3e} {best:>15.3e} {med / ref:>9.2f} {diff:>14.1e}")
 
 
 if __name__ == "__main__":

@@ -64,3 +64,105 @@ def enable_compile_cache(cache_dir: str | os.PathLike | None = None,
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     return folder
+
+
+# ------------------------------------------------------------------ traced programs
+#
+# The compile cache saves XLA's work, not JAX's: a second run still traces and lowers
+# every program, and the robot's closed loop takes 4-5 s to trace (its scalar kernels
+# are thousands of operations, batched again by vmap's scan rule). `exported` keeps the
+# traced program too, as a `jax.export` artifact next to the compile cache, so that a
+# second process deserialises it (milliseconds) instead of tracing. The key holds
+# everything the program depends on: the source of every jaxmpc module, the jax and
+# jaxlib versions, the caller's key (its static configuration and closed-over
+# values), and the arguments' shapes, dtypes and shardings.
+
+_SERIALIZED_TYPES: set = set()
+
+
+def source_digest() -> str:
+    """sha256 over every .py file of the jaxmpc package: a code change invalidates
+    every exported program."""
+    import hashlib
+
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for f in sorted(root.rglob("*.py")):
+        h.update(str(f.relative_to(root)).encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+def _export_folder() -> Path | None:
+    import jax
+
+    if not jax.config.jax_enable_compilation_cache or not jax.config.jax_compilation_cache_dir:
+        return None
+    return Path(jax.config.jax_compilation_cache_dir) / "exports"
+
+
+def _serializable() -> bool:
+    """Registers jaxmpc's output types with jax.export once; False without flatbuffers
+    (jax.export's serialiser)."""
+    import jax
+
+    try:
+        import flatbuffers  # noqa: F401
+    except ImportError:
+        return False
+    from jaxmpc import rollout
+
+    for cls in (rollout.Metrics, rollout.Traces):
+        if cls not in _SERIALIZED_TYPES:
+            jax.export.register_namedtuple_serialization(
+                cls, serialized_name=f"{cls.__module__}.{cls.__qualname__}")
+            _SERIALIZED_TYPES.add(cls)
+    return True
+
+
+def _arguments_key(args) -> str:
+    import jax
+
+    leaves, tree = jax.tree_util.tree_flatten(args)
+    return repr((str(tree), [(x.shape, str(x.dtype), str(getattr(x, "sharding", None)))
+                             for x in leaves]))
+
+
+def exported(fn, args: tuple, key: str, folder: str | os.PathLike | None = None):
+    """`fn` (jitted) as a jitted function of `args`, traced at most once per `key` over
+    all processes that share the compile cache folder.
+
+    Args:
+      fn: a `jax.jit` function; args: example arguments (their avals and shardings
+        are part of the key); key: what else the program depends on (for a sweep
+        chunk: the LoopConfig and the closed-over base scenario); folder: where the
+        programs are kept (default: `exports/` in the compile cache folder; none
+        when the compile cache is off).
+    Returns:
+      `jax.jit(exported.call)` from the stored artifact, or `fn` itself when the cache
+      is off or jax.export cannot serialise here. Both compute the same program: the
+      tests check replayed rows against stored ones bit for bit.
+    """
+    import hashlib
+
+    import jax
+
+    folder = Path(folder) if folder is not None else _export_folder()
+    if folder is None or not _serializable():
+        return fn
+    ident = repr((source_digest(), jax.__version__, jax.lib.__version__,
+                  jax.config.jax_enable_x64, [str(d) for d in jax.devices()], key,
+                  _arguments_key(args)))
+    path = folder / f"{hashlib.sha256(ident.encode()).hexdigest()}.jaxexport"
+    try:
+        program = jax.export.deserialize(bytearray(path.read_bytes()))
+    except Exception:  # noqa: BLE001 - missing, truncated or from another jax: trace anew
+        program = jax.export.export(fn)(*args)
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(f".{os.getpid()}.tmp")
+            tmp.write_bytes(program.serialize())
+            tmp.replace(path)  # atomic: a reader sees the whole file or none
+        except OSError:
+            pass  # read-only cache: the program still runs, untraced next time is lost
+    return jax.jit(program.call)

@@ -37,8 +37,8 @@ import numpy as np
 from jaxmpc import rollout as ro
 from jaxmpc.io.results import MARKER, load_table, machine_metadata
 from jaxmpc.io.toml import parse_toml
-from jaxmpc.sweep.run import (METRIC_COLUMNS, Job, compile_runners, make_chunk_runner,
-                              metric_columns, plan, run_job, variant_sharding)
+from jaxmpc.sweep.run import (METRIC_COLUMNS, Job, compile_runners, metric_columns, plan,
+                              run_job, variant_sharding)
 from jaxmpc.sweep.spec import SweepSpec, loop_config, parse_spec
 
 LOWER_IS_WORSE = ("min_tension",)
@@ -276,8 +276,12 @@ class Replayer:
     def prepare(self, rows) -> None:
         """Compiles, side by side, every program that replaying `rows` will need."""
         df = self.table
-        jobs = [self.job_of(str(df.at[int(r), "controller"]), int(df.at[int(r), "variant"]))
-                for r in rows]
+        self.prepare_jobs([self.job_of(str(df.at[int(r), "controller"]),
+                                       int(df.at[int(r), "variant"])) for r in rows])
+
+    def prepare_jobs(self, jobs: list[Job]) -> None:
+        """Compiles the programs of `jobs` not compiled yet, through the sweep's own
+        `compile_runners` (so a replay runs what the sweep ran)."""
         jobs = [j for j in jobs if (j.controller, tuple(j.static.items())) not in self._runners]
         for job in jobs:
             self._check_trace_memory(job)
@@ -288,9 +292,7 @@ class Replayer:
         """`job` through the sweep's function shape, traces on (cached)."""
         key = (job.controller, tuple(job.static.items()))
         if key not in self._runners:
-            self._check_trace_memory(job)
-            cfg = loop_config(self.spec, job.controller, job.static, traces=True)
-            self._runners[key] = (make_chunk_runner(self.spec, cfg), cfg)
+            self.prepare_jobs([job])
         runner, cfg = self._runners[key]
         run_key = (job.controller, job.rows.start)
         if self._last[0] != run_key:

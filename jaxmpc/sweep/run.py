@@ -5,7 +5,8 @@ Execution: variants run in fixed-size chunks through one jitted `vmap(rollout)` 
 last chunk of a group is padded). All of a sweep's programs are compiled before
 the first chunk runs, side by side in threads (XLA compiles without the GIL), so
 a sweep of several controllers or groups waits for its slowest compile, not for
-their sum. Chunks are sharded over all local devices along the variant axis (on
+their sum; with the compile cache on, each program is traced once over all runs
+(`jaxmpc.core.cache.exported`). Chunks are sharded over all local devices along the variant axis (on
 a CPU, `jaxmpc.core.devices` splits the cores into several devices). Each chunk is written atomically as its own Parquet file with a
 checksum (`jaxmpc.io.results`); `resume` verifies every finished chunk and
 recomputes a missing or corrupt one, so an interrupted sweep (Ctrl-C, SIGKILL, a
@@ -28,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxmpc import rollout as ro
+from jaxmpc.core.cache import exported
 from jaxmpc.io import results as store
 from jaxmpc.sweep.spec import (SweepSpec, base_scenario, build_scenario, describe_gains,
                                loop_config)
@@ -155,6 +157,20 @@ def make_chunk_runner(spec: SweepSpec, cfg: ro.LoopConfig):
     return jax.jit(jax.vmap(lambda values: ro.rollout(cfg, build_scenario(spec, cfg, base, values))))
 
 
+def program_key(spec: SweepSpec, cfg: ro.LoopConfig) -> str:
+    """Everything `make_chunk_runner`'s program depends on besides its arguments and
+    the code: the LoopConfig, the plant, the seed and the closed-over base scenario."""
+    import hashlib
+
+    leaves, tree = jax.tree_util.tree_flatten(base_scenario(spec, cfg))
+    digest = hashlib.sha256(str(tree).encode())
+    for x in leaves:
+        x = np.asarray(x)
+        digest.update(f"{x.dtype}{x.shape}".encode())
+        digest.update(x.tobytes())
+    return repr((repr(cfg), spec.plant, spec.seed, digest.hexdigest()))
+
+
 def compile_runners(spec: SweepSpec, jobs: list[Job], chunk: int, sharding=None,
                     workers: int | None = None, **changes) -> dict:
     """{(controller, static items): (compiled runner, LoopConfig)} for every program
@@ -167,8 +183,9 @@ def compile_runners(spec: SweepSpec, jobs: list[Job], chunk: int, sharding=None,
 
     def build(job: Job):
         cfg = loop_config(spec, job.controller, job.static, **changes)
-        runner = make_chunk_runner(spec, cfg)
-        return runner.lower(chunk_values(spec, job.padded(chunk), sharding)).compile(), cfg
+        values = chunk_values(spec, job.padded(chunk), sharding)
+        runner = exported(make_chunk_runner(spec, cfg), (values,), program_key(spec, cfg))
+        return runner.lower(values).compile(), cfg
 
     if not first:
         return {}
