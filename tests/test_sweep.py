@@ -206,7 +206,7 @@ def test_default_cpu_devices_reads_the_environment(monkeypatch):
     from jaxmpc.core import devices
 
     monkeypatch.delenv("JAXMPC_CPU_DEVICES", raising=False)
-    assert devices.default_cpu_devices() == devices.DEFAULT_PER_CORE * len(os.sched_getaffinity(0))
+    assert devices.default_cpu_devices() == devices.DEFAULT_PER_CORE * devices.usable_cores()
     for value, n in (("off", 1), ("3", 3), (" 8 ", 8)):
         monkeypatch.setenv("JAXMPC_CPU_DEVICES", value)
         assert devices.default_cpu_devices() == n

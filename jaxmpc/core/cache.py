@@ -16,6 +16,7 @@ can be deleted at any time.
 from __future__ import annotations
 
 import os
+import threading
 from pathlib import Path
 
 _OFF = ("off", "0", "false", "no", "")
@@ -78,6 +79,7 @@ def enable_compile_cache(cache_dir: str | os.PathLike | None = None,
 # values), and the arguments' shapes, dtypes and shardings.
 
 _SERIALIZED_TYPES: set = set()
+_REGISTER = threading.Lock()  # sweeps export their programs from several threads
 
 
 def source_digest() -> str:
@@ -112,11 +114,12 @@ def _serializable() -> bool:
         return False
     from jaxmpc import rollout
 
-    for cls in (rollout.Metrics, rollout.Traces):
-        if cls not in _SERIALIZED_TYPES:
-            jax.export.register_namedtuple_serialization(
-                cls, serialized_name=f"{cls.__module__}.{cls.__qualname__}")
-            _SERIALIZED_TYPES.add(cls)
+    with _REGISTER:
+        for cls in (rollout.Metrics, rollout.Traces):
+            if cls not in _SERIALIZED_TYPES:
+                jax.export.register_namedtuple_serialization(
+                    cls, serialized_name=f"{cls.__module__}.{cls.__qualname__}")
+                _SERIALIZED_TYPES.add(cls)
     return True
 
 

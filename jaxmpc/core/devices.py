@@ -1,14 +1,14 @@
 """Splitting the CPU into several XLA devices, so that a sharded batch runs as several
 streams at once.
 
-On XLA:CPU one device runs a jitted loop on one thread and spreads every fusion of
-its body over the core pool, waiting at each one's end. The robot's control period
-is hundreds of small fusions, so most of those waits are idle cores. With the
+Measured, not derived: with one XLA:CPU device the robot's jitted closed loop kept
+1.6 of this project's 2 cores busy (process CPU time over wall time); XLA runs the
+loop on one thread and its small per-step fusions cannot fill the pool. With the
 variant axis sharded over several host devices (the sweep does this, `jaxmpc.sweep`),
-several loops run at once and fill the waits: on the project's 2-core CPU the robot
-closed loop runs about 1.6-2x faster with 4 devices than with 1
-(`benchmarks/cpu_devices.py` prints the table). Results agree to float32 round-off,
-not bit for bit: XLA vectorises a shorter per-device batch differently.
+several loops run at once: on those 2 cores the robot closed loop ran about 1.6-2x
+faster with 4 devices than with 1 (`benchmarks/cpu_devices.py` prints the table).
+Results agree to float32 round-off, not bit for bit: XLA vectorises a shorter
+per-device batch differently.
 
 Count, first match wins:
   1. `n` passed in;
@@ -27,7 +27,8 @@ DEFAULT_PER_CORE = 2
 MAX_DEVICES = 256
 
 
-def _cores() -> int:
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity)."""
     try:
         return len(os.sched_getaffinity(0))
     except (AttributeError, OSError):
@@ -42,7 +43,7 @@ def default_cpu_devices() -> int:
     """
     env = os.environ.get("JAXMPC_CPU_DEVICES")
     if env is None or not env.strip():
-        return min(MAX_DEVICES, DEFAULT_PER_CORE * _cores())
+        return min(MAX_DEVICES, DEFAULT_PER_CORE * usable_cores())
     if env.strip().lower() == "off":
         return 1
     try:
@@ -74,4 +75,4 @@ def split_cpu(n: int | None = None) -> int:
     return n
 
 
-__all__ = ["DEFAULT_PER_CORE", "MAX_DEVICES", "default_cpu_devices", "split_cpu"]
+__all__ = ["DEFAULT_PER_CORE", "MAX_DEVICES", "default_cpu_devices", "split_cpu", "usable_cores"]

@@ -30,6 +30,7 @@ import numpy as np
 
 from jaxmpc import rollout as ro
 from jaxmpc.core.cache import exported
+from jaxmpc.core.devices import usable_cores
 from jaxmpc.io import results as store
 from jaxmpc.sweep.spec import (SweepSpec, base_scenario, build_scenario, describe_gains,
                                loop_config)
@@ -189,8 +190,7 @@ def compile_runners(spec: SweepSpec, jobs: list[Job], chunk: int, sharding=None,
 
     if not first:
         return {}
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    workers = workers or max(1, min(len(first), cores or 1))
+    workers = workers or max(1, min(len(first), usable_cores()))
     with ThreadPoolExecutor(workers) as pool:
         built = list(pool.map(build, first.values()))
     return dict(zip(first, built))
