@@ -212,6 +212,10 @@ def test_default_cpu_devices_reads_the_environment(monkeypatch):
         assert devices.default_cpu_devices() == n
     # After JAX has started (it has, in this process), split_cpu changes nothing.
     assert devices.split_cpu(3) == len(jax.devices("cpu"))
+    # A count the user set in XLA_FLAGS stands when the variable is not set.
+    monkeypatch.delenv("JAXMPC_CPU_DEVICES")
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_foo=1 --xla_force_host_platform_device_count=3")
+    assert devices.split_cpu() == 3
 
 
 def test_two_process_shares_assemble_the_same_table(tmp_path):

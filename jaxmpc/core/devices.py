@@ -13,7 +13,8 @@ per-device batch differently.
 Count, first match wins:
   1. `n` passed in;
   2. $JAXMPC_CPU_DEVICES (an integer >= 1; "off" or "1": one device);
-  3. `DEFAULT_PER_CORE` x the cores this process may run on.
+  3. a count already set in XLA_FLAGS (--xla_force_host_platform_device_count) is kept;
+  4. `DEFAULT_PER_CORE` x the cores this process may run on.
 The command line applies it at start-up; a library user calls `split_cpu()` right
 after `import jax`, or sets `jax_num_cpu_devices` directly.
 """
@@ -56,6 +57,15 @@ def default_cpu_devices() -> int:
     return n
 
 
+def _xla_flag_count() -> int | None:
+    """The count of XLA_FLAGS' --xla_force_host_platform_device_count, if set."""
+    for flag in os.environ.get("XLA_FLAGS", "").split():
+        name, _, value = flag.lstrip("-").partition("=")
+        if name == "xla_force_host_platform_device_count" and value.isdigit():
+            return int(value)
+    return None
+
+
 def split_cpu(n: int | None = None) -> int:
     """Asks XLA for `n` CPU devices (None: `default_cpu_devices()`), if JAX has not
     started its backends yet; otherwise changes nothing.
@@ -65,6 +75,10 @@ def split_cpu(n: int | None = None) -> int:
     """
     import jax
 
+    if n is None and not os.environ.get("JAXMPC_CPU_DEVICES", "").strip():
+        forced = _xla_flag_count()
+        if forced is not None:  # the user's own XLA_FLAGS setting stands
+            return forced
     n = default_cpu_devices() if n is None else int(n)
     if not 1 <= n <= MAX_DEVICES:
         raise ValueError(f"split_cpu: n = {n}; expected an integer in [1, {MAX_DEVICES}]")
