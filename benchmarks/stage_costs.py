@@ -183,6 +183,7 @@ def main() -> None:
           f"substeps={ro.default_scenario(cfg).plant.substeps}, fk_iterations={cfg.fk_iterations}, "
           f"{args.inner} evaluations per call, median of {args.repeats}")
     rows = []
+    plant_once = None  # the plant's cost with its RK4 scan body counted once
     for name, f in _stages(cfg).items():
         if args.stages and name not in args.stages:
             continue
@@ -192,7 +193,7 @@ def main() -> None:
         if args.cost and name == "plant":  # its RK4 scan body, counted once, runs 4 times
             plant_once = cost
             cost = (cost[0] * RK4_STAGES, cost[1] * RK4_STAGES)
-        if args.cost and name == "loop_step" and "plant_once" in locals():
+        if args.cost and name == "loop_step" and plant_once is not None:
             cost = tuple(c + (RK4_STAGES - 1) * o for c, o in zip(cost, plant_once))
         rows.append((name, per, first, cost))
         print(f"  {name}: {per * 1e6:.4g} us/variant-step (first call {first:.1f} s)"
@@ -220,7 +221,8 @@ def main() -> None:
           f"   (vmap(rollout), {cfg.n_steps} steps, per variant-step)")
     if args.cost:
         print(f"(card limits {limits if limits else 'unknown for this device'}: fp32 flop/s, "
-              f"bytes/s; XLA counts a loop body once: the plant's RK4 stage is counted {RK4_STAGES} times in the plant and loop_step rows)")
+              f"bytes/s; XLA counts a loop body once: the plant's RK4 stage is counted "
+              f"{RK4_STAGES} times in the plant and loop_step rows)")
 
 
 if __name__ == "__main__":

@@ -6,8 +6,9 @@ last chunk of a group is padded). All of a sweep's programs are compiled before
 the first chunk runs, side by side in threads (XLA compiles without the GIL), so
 a sweep of several controllers or groups waits for its slowest compile, not for
 their sum; with the compile cache on, each program is traced once over all runs
-(`jaxmpc.core.cache.exported`). Chunks are sharded over all local devices along the variant axis (on
-a CPU, `jaxmpc.core.devices` splits the cores into several devices). Each chunk is written atomically as its own Parquet file with a
+(`jaxmpc.core.cache.exported`). Chunks are sharded over all local devices along
+the variant axis (on a CPU, `jaxmpc.core.devices` splits the cores into several
+devices). Each chunk is written atomically as its own Parquet file with a
 checksum (`jaxmpc.io.results`); `resume` verifies every finished chunk and
 recomputes a missing or corrupt one, so an interrupted sweep (Ctrl-C, SIGKILL, a
 truncated file) ends bit-identical to an uninterrupted one. The final table,
@@ -152,18 +153,21 @@ def variant_sharding() -> jax.sharding.NamedSharding:
     return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("variants"))
 
 
-def make_chunk_runner(spec: SweepSpec, cfg: ro.LoopConfig):
-    """One jitted, vmapped function {axis: (C,)} -> Metrics (C, ...), compiled once."""
-    base = base_scenario(spec, cfg)
+def make_chunk_runner(spec: SweepSpec, cfg: ro.LoopConfig, base: ro.Scenario | None = None):
+    """One jitted, vmapped function {axis: (C,)} -> Metrics (C, ...), compiled once;
+    `base`: the spec's `base_scenario` (computed when None)."""
+    base = base_scenario(spec, cfg) if base is None else base
     return jax.jit(jax.vmap(lambda values: ro.rollout(cfg, build_scenario(spec, cfg, base, values))))
 
 
-def program_key(spec: SweepSpec, cfg: ro.LoopConfig) -> str:
+def program_key(spec: SweepSpec, cfg: ro.LoopConfig, base: ro.Scenario | None = None) -> str:
     """Everything `make_chunk_runner`'s program depends on besides its arguments and
-    the code: the LoopConfig, the plant, the seed and the closed-over base scenario."""
+    the code: the LoopConfig, the plant, the seed and the closed-over base scenario
+    (`base`, computed when None)."""
     import hashlib
 
-    leaves, tree = jax.tree_util.tree_flatten(base_scenario(spec, cfg))
+    base = base_scenario(spec, cfg) if base is None else base
+    leaves, tree = jax.tree_util.tree_flatten(base)
     digest = hashlib.sha256(str(tree).encode())
     for x in leaves:
         x = np.asarray(x)
@@ -185,7 +189,9 @@ def compile_runners(spec: SweepSpec, jobs: list[Job], chunk: int, sharding=None,
     def build(job: Job):
         cfg = loop_config(spec, job.controller, job.static, **changes)
         values = chunk_values(spec, job.padded(chunk), sharding)
-        runner = exported(make_chunk_runner(spec, cfg), (values,), program_key(spec, cfg))
+        base = base_scenario(spec, cfg)
+        runner = exported(make_chunk_runner(spec, cfg, base), (values,),
+                          program_key(spec, cfg, base))
         return runner.lower(values).compile(), cfg
 
     if not first:
