@@ -11,23 +11,12 @@ import pytest
 from jaxmpc.core import cache
 from jaxmpc.sweep import run as R
 from jaxmpc import sweep
+from specs import TINY_PENDULUM_SPEC
 
 pytest.importorskip("flatbuffers")
 
-SPEC = """
-[sweep]
-name = "tiny"
-plant = "pendulum"
-task = "velocity"
-duration = 0.1
-controllers = ["mpc"]
-samples = 2
-seed = 3
-chunk_size = 4
-
-[grid]
-Hp = [2, 6]
-"""
+SPEC = TINY_PENDULUM_SPEC
+CHUNK = 2
 
 
 @pytest.fixture
@@ -36,9 +25,9 @@ def chunk(tmp_path):
     path = tmp_path / "spec.toml"
     path.write_text(SPEC)
     spec = sweep.load_spec(path)
-    job = next(R.plan(spec, 4))
+    job = next(R.plan(spec, CHUNK))
     cfg = sweep.loop_config(spec, job.controller, job.static)
-    return spec, cfg, R.chunk_values(spec, job.padded(4))
+    return spec, cfg, R.chunk_values(spec, job.padded(CHUNK))
 
 
 def _programs(tmp_path):
@@ -76,7 +65,7 @@ def test_the_key_follows_the_configuration_the_closed_over_values_and_the_argume
     spec, cfg, values = chunk
     _exported(tmp_path, spec, cfg, values)
     _exported(tmp_path, spec, cfg.replace(traces=True), values)
-    _exported(tmp_path, spec, cfg, {k: v[:2] for k, v in values.items()})
+    _exported(tmp_path, spec, cfg, {k: v[:1] for k, v in values.items()})
     assert len(_programs(tmp_path)) == 3
     reseeded = dataclasses.replace(spec, variants=dataclasses.replace(spec.variants, seed=4))
     assert R.program_key(reseeded, cfg) != R.program_key(spec, cfg)

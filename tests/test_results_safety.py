@@ -13,21 +13,9 @@ import pytest
 
 from jaxmpc import cli, sweep
 from jaxmpc.io import results as store
+from specs import TINY_PENDULUM_SPEC
 
-SPEC = """
-[sweep]
-name = "tiny"
-plant = "pendulum"
-task = "velocity"
-duration = 0.1
-controllers = ["mpc"]
-samples = 2
-seed = 3
-chunk_size = 2
-
-[grid]
-Hp = [2, 6]
-"""
+SPEC = TINY_PENDULUM_SPEC
 
 
 def _spec(tmp_path, text=SPEC):
