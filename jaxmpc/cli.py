@@ -32,7 +32,8 @@ def _sweep(args) -> int:
               f"{size['rows']:,} rows (~{size['bytes'] / 2**20:.3g} MiB of results) -> {out}")
         print(f"   gains: {sweep.describe_gains(spec)}")
         result = sweep.run_sweep(spec, out, resume=args.resume, force=args.force,
-                                 progress=not args.quiet)
+                                 progress=not args.quiet,
+                                 replay_programs=not (spec.stream or args.no_replays))
         print(f"   {result.rows} rows in {result.seconds:.1f} s: {result.compile_s:.1f} s "
               f"compiling, then {result.variant_steps_per_s:.3g} variant-steps/s")
         if spec.stream:
@@ -40,7 +41,8 @@ def _sweep(args) -> int:
                   "row groups")
             continue
         t0 = time.perf_counter()
-        text, pngs = report.report(out, replays=not args.no_replays)
+        text, pngs = report.report(out, replays=not args.no_replays,
+                                   programs=result.replay_programs)
         print(text)
         for p in pngs:
             print(f"   wrote {p}")

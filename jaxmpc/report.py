@@ -76,14 +76,16 @@ def summary(df, gains: str = "") -> str:
     return "\n".join(lines)
 
 
-def replay_flagged(folder: Path, k: int, out_dir: Path) -> tuple[dict, list[str]]:
-    """Replays the k worst rows of each flag; ({flag: [(Replay, figure path)]}, notes)."""
+def replay_flagged(folder: Path, k: int, out_dir: Path,
+                   programs: dict | None = None) -> tuple[dict, list[str]]:
+    """Replays the k worst rows of each flag; ({flag: [(Replay, figure path)]}, notes).
+    `programs`: see `Replayer`."""
     from jaxmpc.plots.replay import replay_figure
     from jaxmpc.sweep.replay import Replayer, flagged_rows
 
     notes: list[str] = []
     try:
-        replayer = Replayer(folder, say=notes.append)
+        replayer = Replayer(folder, say=notes.append, programs=programs)
         flagged = flagged_rows(replayer.table, k)
         done = {}
         rows_to_replay = sorted({r for rows in flagged.values() for r in rows})
@@ -150,15 +152,16 @@ def html_report(base: Path, df, pngs: list[Path], flagged: dict, notes: list[str
 
 
 def report(results: str | Path, out_dir: str | Path | None = None, k: int = 3,
-           replays: bool = True) -> tuple[str, list[Path]]:
+           replays: bool = True, programs: dict | None = None) -> tuple[str, list[Path]]:
     """Summary text, plots (beside the table, or in `out_dir`), the replays of the `k`
     worst rows of each flag (RESULTS/replays/) and RESULTS/report.html; returns the
-    text and every file written."""
+    text and every file written. `programs`: traced programs the sweep started
+    compiling (SweepResult.replay_programs), used by the replays."""
     df = load(results)
     base = Path(results) if Path(results).is_dir() else Path(results).parent
     gains = gains_used(base)
     pngs = plots(df, out_dir or base / "plots", gains)
-    flagged, notes = replay_flagged(base, k, base / "replays") if replays else ({}, [])
+    flagged, notes = replay_flagged(base, k, base / "replays", programs) if replays else ({}, [])
     figures = [fig for rows in flagged.values() for _, fig in rows]
     page = html_report(base, df, pngs, flagged, notes)
     return summary(df, gains), pngs + list(dict.fromkeys(figures)) + [page]

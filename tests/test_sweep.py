@@ -210,7 +210,9 @@ def test_default_cpu_devices_reads_the_environment(monkeypatch):
     for value, n in (("off", 1), ("3", 3), (" 8 ", 8)):
         monkeypatch.setenv("JAXMPC_CPU_DEVICES", value)
         assert devices.default_cpu_devices() == n
-    # After JAX has started (it has, in this process), split_cpu changes nothing.
+    # After JAX has started, split_cpu changes nothing (started here first: run first in a
+    # fresh worker, the call would give every later test of that worker 3 devices).
+    jax.devices()
     assert devices.split_cpu(3) == len(jax.devices("cpu"))
     # A count the user set in XLA_FLAGS stands when the variable is not set.
     monkeypatch.delenv("JAXMPC_CPU_DEVICES")

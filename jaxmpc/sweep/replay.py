@@ -26,6 +26,7 @@ import dataclasses
 import json
 import tempfile
 import warnings
+from concurrent.futures import Future
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
@@ -38,7 +39,7 @@ from jaxmpc import rollout as ro
 from jaxmpc.io.results import MARKER, load_table, machine_metadata
 from jaxmpc.io.toml import parse_toml
 from jaxmpc.sweep.run import (METRIC_COLUMNS, Job, compile_runners, metric_columns, plan,
-                              run_job, variant_sharding)
+                              program_of, run_job, variant_sharding)
 from jaxmpc.sweep.spec import SweepSpec, loop_config, parse_spec
 
 LOWER_IS_WORSE = ("min_tension",)
@@ -235,7 +236,7 @@ class Replayer:
     run are kept, so consecutive rows of one chunk cost one run."""
 
     def __init__(self, folder: str | Path, say: Callable[[str], None] = warn,
-                 max_trace_bytes: int = MAX_TRACE_BYTES):
+                 max_trace_bytes: int = MAX_TRACE_BYTES, programs: dict | None = None):
         self.folder = Path(folder)
         self.meta = load_meta(self.folder)
         self.same_machine = check_machine(self.meta, self.folder, say)
@@ -244,7 +245,9 @@ class Replayer:
         self.table = load_table(self.folder).reset_index(drop=True)
         self.max_trace_bytes = max_trace_bytes
         self.jobs = list(plan(self.spec, self.chunk))
-        self._runners: dict = {}
+        # {program: (runner, cfg) or a Future of it}: `programs` are traced programs the
+        # sweep started compiling (SweepResult.replay_programs).
+        self._runners: dict = dict(programs or {})
         self._last: tuple = (None, None)  # the last chunk run (one chunk of traces is kept)
 
     def job_of(self, controller: str, variant: int) -> Job:
@@ -282,7 +285,7 @@ class Replayer:
     def prepare_jobs(self, jobs: list[Job]) -> None:
         """Compiles the programs of `jobs` not compiled yet, through the sweep's own
         `compile_runners` (so a replay runs what the sweep ran)."""
-        jobs = [j for j in jobs if (j.controller, tuple(j.static.items())) not in self._runners]
+        jobs = [j for j in jobs if program_of(j) not in self._runners]
         for job in jobs:
             self._check_trace_memory(job)
         self._runners.update(compile_runners(self.spec, jobs, self.chunk, variant_sharding(),
@@ -290,9 +293,11 @@ class Replayer:
 
     def run(self, job: Job) -> tuple[ro.Metrics, ro.LoopConfig]:
         """`job` through the sweep's function shape, traces on (cached)."""
-        key = (job.controller, tuple(job.static.items()))
+        key = program_of(job)
         if key not in self._runners:
             self.prepare_jobs([job])
+        if isinstance(self._runners[key], Future):
+            self._runners[key] = self._runners[key].result()
         runner, cfg = self._runners[key]
         run_key = (job.controller, job.rows.start)
         if self._last[0] != run_key:

@@ -20,8 +20,8 @@ from __future__ import annotations
 
 import os
 import time
-from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterator
 
@@ -176,15 +176,21 @@ def program_key(spec: SweepSpec, cfg: ro.LoopConfig, base: ro.Scenario | None = 
     return repr((repr(cfg), spec.plant, spec.seed, digest.hexdigest()))
 
 
-def compile_runners(spec: SweepSpec, jobs: list[Job], chunk: int, sharding=None,
-                    workers: int | None = None, **changes) -> dict:
-    """{(controller, static items): (compiled runner, LoopConfig)} for every program
-    `jobs` need, each lowered on its first job's chunk and compiled ahead of time,
-    `workers` at once (default: one per program, at most the usable cores).
-    `changes` go to every LoopConfig (the replay's `traces=True`)."""
+def program_of(job: Job) -> tuple:
+    """The compiled program a job runs: (controller, static items)."""
+    return (job.controller, tuple(job.static.items()))
+
+
+def start_compiles(spec: SweepSpec, jobs: list[Job], chunk: int, sharding=None,
+                   workers: int | None = None, **changes) -> dict[tuple, Future]:
+    """Starts compiling every program `jobs` need and returns at once:
+    {program_of(job): Future of (compiled runner, LoopConfig)}. Each program is
+    lowered on its first job's chunk and compiled ahead of time, `workers` at once
+    (default: one per program, at most the usable cores), in threads (XLA compiles
+    without the GIL). `changes` go to every LoopConfig (the replay's `traces=True`)."""
     first: dict = {}
     for job in jobs:
-        first.setdefault((job.controller, tuple(job.static.items())), job)
+        first.setdefault(program_of(job), job)
 
     def build(job: Job):
         cfg = loop_config(spec, job.controller, job.static, **changes)
@@ -196,19 +202,49 @@ def compile_runners(spec: SweepSpec, jobs: list[Job], chunk: int, sharding=None,
 
     if not first:
         return {}
-    workers = workers or max(1, min(len(first), usable_cores()))
-    with ThreadPoolExecutor(workers) as pool:
-        built = list(pool.map(build, first.values()))
-    return dict(zip(first, built))
+    pool = ThreadPoolExecutor(workers or max(1, min(len(first), usable_cores())))
+    futures = {key: pool.submit(build, job) for key, job in first.items()}
+    pool.shutdown(wait=False)  # the threads end with their compiles
+    return futures
+
+
+def compile_runners(spec: SweepSpec, jobs: list[Job], chunk: int, sharding=None,
+                    workers: int | None = None, **changes) -> dict:
+    """{program_of(job): (compiled runner, LoopConfig)} for every program `jobs` need,
+    compiled side by side (`start_compiles`), once all are done."""
+    return {key: f.result() for key, f in
+            start_compiles(spec, jobs, chunk, sharding, workers, **changes).items()}
+
+
+def replay_compiles(spec: SweepSpec, chunk: int, sharding=None) -> dict[tuple, Future]:
+    """Starts compiling, in the background, the traced programs a report's replays
+    will run, where that costs the sweep nothing: on an accelerator (the host's cores
+    are idle while the chunks run there) and for at most as many programs as there
+    are usable cores beside the sweep's own. {} otherwise (the report then compiles
+    what it replays)."""
+    jobs = list(plan(spec, chunk))
+    programs = {program_of(j) for j in jobs}
+    if jax.default_backend() == "cpu" or 2 * len(programs) > usable_cores():
+        return {}
+    return start_compiles(spec, jobs, chunk, sharding, traces=True)
+
+
+def dispatch_job(runner, spec: SweepSpec, job: Job, chunk: int, sharding=None) -> ro.Metrics:
+    """Starts `job` (padded to `chunk`) through `runner` (`make_chunk_runner`) and returns
+    its device arrays at once (JAX dispatches asynchronously)."""
+    return runner(chunk_values(spec, job.padded(chunk), sharding))
+
+
+def collect_job(metrics: ro.Metrics, job: Job) -> ro.Metrics:
+    """The dispatched `metrics` of `job` as numpy (waits for them), the padding dropped."""
+    return jax.tree_util.tree_map(lambda x: np.asarray(x)[:len(job.rows)], metrics)
 
 
 def run_job(runner, spec: SweepSpec, job: Job, chunk: int, sharding=None) -> ro.Metrics:
     """The Metrics of `job`'s rows (numpy, traces included when the runner has them):
-    the job padded to `chunk` through `runner` (`make_chunk_runner`), the padding dropped.
-    The sweep and its replay both call this, so a replayed row goes through the same
-    compiled shape as the sweep did."""
-    metrics = jax.block_until_ready(runner(chunk_values(spec, job.padded(chunk), sharding)))
-    return jax.tree_util.tree_map(lambda x: np.asarray(x)[:len(job.rows)], metrics)
+    `dispatch_job`, then `collect_job`. The sweep and its replay both go through
+    `dispatch_job`, so a replayed row runs the same compiled shape as the sweep did."""
+    return collect_job(dispatch_job(runner, spec, job, chunk, sharding), job)
 
 
 def chunk_values(spec: SweepSpec, rows: np.ndarray, sharding=None) -> dict:
@@ -234,6 +270,9 @@ class SweepResult:
     recomputed: list
     compile_s: float = 0.0
     """Wall time of compiling every program (side by side) [s]."""
+    replay_programs: dict = field(default_factory=dict)
+    """{program: Future of (traced runner, LoopConfig)} started for the report's replays
+    (`replay_compiles`); pass it to `Replayer(programs=...)`."""
 
 
 def _metadata(spec: SweepSpec, chunk: int) -> dict:
@@ -274,7 +313,8 @@ def _prepare(out: Path, spec: SweepSpec, chunk: int, resume: bool, force: bool,
 
 def run_sweep(spec: SweepSpec, out_dir: str | Path, *, resume: bool = False, force: bool = False,
               progress: bool = True, chunk_filter: Callable[[int], bool] | None = None,
-              say: Callable[[str], None] = print) -> SweepResult:
+              say: Callable[[str], None] = print,
+              replay_programs: bool = False) -> SweepResult:
     """Runs (or resumes) a sweep and writes `out_dir/results.parquet`.
 
     Args:
@@ -285,6 +325,8 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, resume: bool = False, for
       chunk_filter: run only the chunks whose index it accepts (the share of one
         process when several hosts split a sweep; see the README). Sharing
         processes lock the folder together, against any exclusive writer.
+      replay_programs: also start compiling the traced programs that a report's
+        replays run (`replay_compiles`); SweepResult.replay_programs holds them.
     Raises:
       ValueError (too large, other spec), FileExistsError, OutputError (a folder
       that is not jaxmpc's, or one in use by another process).
@@ -314,19 +356,27 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, resume: bool = False, for
             todo.append(job)
         sharding = variant_sharding()
         t0 = time.perf_counter()
-        runners = compile_runners(spec, todo, chunk, sharding)
+        runners = start_compiles(spec, todo, chunk, sharding)
+        traced = replay_compiles(spec, chunk, sharding) if replay_programs else {}
+        runners = {key: f.result() for key, f in runners.items()}
         compile_s = time.perf_counter() - t0
         done_steps = 0
         bar = tqdm(total=sum(len(j.rows) for j in todo), unit="variant", disable=not progress,
                    desc=spec.name)
-        for job in todo:
-            runner, cfg = runners[(job.controller, tuple(job.static.items()))]
-            metrics = run_job(runner, spec, job, chunk, sharding)
-            n = len(job.rows)
-            store.write_chunk(chunks_dir / job.file,
-                              lambda p, job=job, m=metrics, cfg=cfg: _write_rows(p, spec, job, m, cfg))
-            done_steps += n * cfg.n_steps
-            bar.update(n)
+        # One chunk ahead: chunk k+1 is dispatched (asynchronously) before chunk k is
+        # fetched and written, so the device is not idle while the host writes.
+        running = None
+        for job in [*todo, None]:
+            ahead = None if job is None else (job, dispatch_job(runners[program_of(job)][0],
+                                                                spec, job, chunk, sharding))
+            if running is not None:
+                done, metrics = running[0], collect_job(running[1], running[0])
+                cfg = runners[program_of(done)][1]
+                store.write_chunk(chunks_dir / done.file, lambda p, job=done, m=metrics, cfg=cfg:
+                                  _write_rows(p, spec, job, m, cfg))
+                done_steps += len(done.rows) * cfg.n_steps
+                bar.update(len(done.rows))
+            running = ahead
         bar.close()
         seconds = time.perf_counter() - t0
         table_path = _assemble(out, spec, chunk)
@@ -335,7 +385,8 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, resume: bool = False, for
                                              "compile_s": compile_s, "programs": len(runners),
                                              "finished": table_path is not None})
     return SweepResult(out, table_path, spec.n_variants * len(spec.controllers), seconds,
-                       done_steps / max(seconds - compile_s, 1e-9), recomputed, compile_s)
+                       done_steps / max(seconds - compile_s, 1e-9), recomputed, compile_s,
+                       traced)
 
 
 def _write_rows(path: Path, spec: SweepSpec, job: Job, metrics: ro.Metrics,
@@ -376,5 +427,6 @@ def _assemble(out: Path, spec: SweepSpec, chunk: int) -> Path | None:
 
 
 __all__ = ["Job", "METRIC_COLUMNS", "STATUSES", "SweepResult", "check_size", "chunk_size",
-           "chunk_values", "compile_runners", "make_chunk_runner", "metric_columns", "plan", "projected_size",
-           "run_job", "run_sweep", "variant_sharding"]
+           "chunk_values", "collect_job", "compile_runners", "dispatch_job", "make_chunk_runner",
+           "metric_columns", "plan", "program_of", "projected_size", "replay_compiles",
+           "run_job", "run_sweep", "start_compiles", "variant_sharding"]
