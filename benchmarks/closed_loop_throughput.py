@@ -5,7 +5,8 @@ velocity MPC and the cable robot under position MPC (FK, model terms, RK4 x 2
 plant, metrics), variants differing in plant and model mass and H_p. For each
 batch: variant-steps per second (median of repeats, compile excluded) and the
 first call's seconds. A batch that fails to allocate (RESOURCE_EXHAUSTED)
-ends that plant's list.
+ends that plant's list. `--backends jax pallas` runs the robot on both plant
+steps (XLA's, and the fused kernel of `jaxmpc.plants.cable_pallas`).
 
 Usage:
   python benchmarks/closed_loop_throughput.py --batches 10000 100000 1000000   # GPU
@@ -39,12 +40,17 @@ def main() -> None:
                     help="simulated seconds per variant")
     ap.add_argument("--repeats", type=int, default=1 if SMOKE else 3)
     ap.add_argument("--plants", nargs="*", default=["pendulum", "cable_robot"])
+    ap.add_argument("--backends", nargs="*", default=["jax"],
+                    help="robot plant steps to run (jax, pallas); the pendulum runs on jax")
     args = ap.parse_args()
     print(device_line())
     rows = []
-    for plant in args.plants:
+    runs = [(plant, b) for plant in args.plants
+            for b in (args.backends if plant == "cable_robot" else ["jax"])]
+    for plant, backend in runs:
         task = "velocity" if plant == "pendulum" else "position"
-        cfg = ro.LoopConfig(plant=plant, task=task, controller="mpc", duration=args.duration)
+        cfg = ro.LoopConfig(plant=plant, task=task, controller="mpc", duration=args.duration,
+                            backend=backend)
         run = jax.jit(jax.vmap(partial(ro.rollout, cfg)))
         for n in args.batches:
             try:
@@ -56,15 +62,15 @@ def main() -> None:
                     break
                 raise
             rate = n * cfg.n_steps / t
-            rows.append((plant, n, cfg.n_steps, rate, t, first))
-            print(f"  {plant} batch {n}: {rate:.3e} variant-steps/s (run {t:.2f} s, first call "
+            rows.append((plant, backend, n, cfg.n_steps, rate, t, first))
+            print(f"  {plant} ({backend}) batch {n}: {rate:.3e} variant-steps/s (run {t:.2f} s, first call "
                   f"{first:.1f} s)", flush=True)
     print()
-    print(f"{'plant':<12} {'batch':>9} {'steps':>6} {'v-steps/s':>11} {'target':>9} "
-          f"{'run [s]':>8} {'first call [s]':>15}")
-    for plant, n, steps, rate, t, first in rows:
-        print(f"{plant:<12} {n:>9} {steps:>6} {rate:>11.3e} {TARGETS[plant]:>9.0e} {t:>8.2f} "
-              f"{first:>15.1f}")
+    print(f"{'plant':<12} {'backend':<7} {'batch':>9} {'steps':>6} {'v-steps/s':>11} "
+          f"{'target':>9} {'run [s]':>8} {'first call [s]':>15}")
+    for plant, backend, n, steps, rate, t, first in rows:
+        print(f"{plant:<12} {backend:<7} {n:>9} {steps:>6} {rate:>11.3e} {TARGETS[plant]:>9.0e} "
+              f"{t:>8.2f} {first:>15.1f}")
 
 
 if __name__ == "__main__":

@@ -8,7 +8,9 @@
 # only and closed loop, both plants) or backend_robot; stages (per-stage costs);
 # sweep_105k (`jaxmpc sweep` of sweeps/hp_mismatch_payload.toml, then once more with the
 # compile cache warm: sweep_105k_warm); sweep_1m (sweeps/gpu_million.toml); cpu_ratio
-# (closed loop vs MuJoCo C on two pinned host cores).
+# (closed loop vs MuJoCo C on two pinned host cores); kernel (the robot's plant step, XLA
+# against the fused Pallas kernel); loop_pallas (the robot's closed loop on both steps);
+# sweep_105k_pallas (the 105k spec with backend = "pallas", cold cache).
 # The MuJoCo wheels come from .whl/ (fetch them with ../shared/tools/gpu-wheels.sh).
 # Targets on one H100: robot >= 2e8 variant-steps/s, pendulum >= 2e9, 105k sweep < 60 s.
 set -uo pipefail
@@ -35,11 +37,13 @@ python3 -c "import jax; print(jax.__version__, jax.devices())" 2>&1 | tee -a "$O
 
 if [ "$SMOKE" != "0" ]; then
   B_LOOP="16 64"; B_ROBOT="16 64"; B_BACKEND="16"; B_STAGE=64; SWEEP=sweeps/demo_pendulum.toml
-  declare -A CAP=([loop]=60 [backend]=60 [stages]=60 [sweep]=60 [warm]=60 [sweep_1m]=60 [cpu]=60)
+  declare -A CAP=([loop]=60 [backend]=60 [stages]=60 [sweep]=60 [warm]=60 [sweep_1m]=60 [cpu]=60
+                  [kernel]=60)
 else
   B_LOOP="10000 100000 1000000"; B_ROBOT="300000 1000000"; B_BACKEND="16384 131072"
   B_STAGE=1000000; SWEEP=sweeps/hp_mismatch_payload.toml
-  declare -A CAP=([loop]=130 [backend]=100 [stages]=90 [sweep]=140 [warm]=70 [sweep_1m]=120 [cpu]=75)
+  declare -A CAP=([loop]=130 [backend]=100 [stages]=90 [sweep]=140 [warm]=70 [sweep_1m]=120 [cpu]=75
+                  [kernel]=120)
 fi
 
 sweep() {  # name spec cap
@@ -77,6 +81,20 @@ cpu_ratio) log "closed loop vs MuJoCo C on 2 pinned host cores (JAX on the CPU)"
   JAX_PLATFORMS=cpu timeout ${CAP[cpu]} taskset -c 0,1 python3 benchmarks/closed_loop_vs_mujoco.py \
     --threads 2 $([ "$SMOKE" != "0" ] && echo "--batches 32") 2>&1 | quiet \
     | tee "$OUT/closed_loop_vs_mujoco_cpu2.txt" ;;
+kernel) log "robot plant step: XLA against the fused Pallas kernel"
+  timeout ${CAP[kernel]} python3 benchmarks/plant_kernel.py \
+    $([ "$SMOKE" != "0" ] || echo "--batches 10000 100000 1000000") 2>&1 | quiet \
+    | tee "$OUT/plant_kernel.txt" ;;
+loop_pallas) log "closed-loop throughput, robot, both plant steps"
+  timeout ${CAP[loop]} python3 benchmarks/closed_loop_throughput.py --plants cable_robot \
+    --backends jax pallas --batches ${B_ROBOT##* } 2>&1 | quiet \
+    | tee "$OUT/closed_loop_throughput_pallas.txt" ;;
+sweep_105k_pallas) log "sweep $SWEEP with backend = pallas, cold cache"
+  sed 's/^plant = "cable_robot"$/plant = "cable_robot"\nbackend = "pallas"/' "$SWEEP" \
+    > "${SWEEP%.toml}_pallas.toml"
+  JAXMPC_CACHE_DIR=/tmp/jaxmpc_cache_pallas sweep sweep_105k_pallas "${SWEEP%.toml}_pallas.toml" \
+    ${CAP[sweep]}
+  rm -f "${SWEEP%.toml}_pallas.toml" ;;
 *) echo "unknown step $step" ;;
 esac; done
 echo "total $(( $(date +%s) - t0 )) s" | tee -a "$OUT/summary.txt"

@@ -46,7 +46,8 @@ class LoopConfig:
       controller: "mpc" (closed form, or general when Hc is set) or "pid".
       duration: simulated time [s].
       Ts: control period [s].
-      backend: "jax" (hand-written plant) or "mjx".
+      backend: "jax" (hand-written plant), "mjx" (MuJoCo MJX) or "pallas" (the
+        robot's hand-written plant, its step one fused GPU kernel under vmap).
       disturbance, reference, predictor, Hc: see `control.mpc_controller`.
       hp_max: longest horizon any variant may use (reference preview and the
         general solver's masking) [steps].
@@ -92,6 +93,7 @@ class LoopConfig:
                               ("reference", control.REFERENCE_MODES)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name}: got {getattr(self, name)!r}; expected one of {allowed}")
+        registry.check_backend(self.plant, self.backend)
         pid.check_modes(self.derivative, self.anti_windup)
         for name in ("duration", "Ts", "error_bound", "settle_band", "fk_tolerance"):
             value = getattr(self, name)

@@ -135,12 +135,13 @@ def _dexp_inv(phi, w):
     return tuple(w[k] - 0.5 * c[k] + cross(phi, c)[k] / 12.0 for k in range(3))
 
 
-def _rkmk4(p, position, quat, v, w, torque, h, gyroscopic):
+def _rkmk4(p, position, quat, v, w, torque, h, gyroscopic, unroll: bool = False):
     """One RK-Munthe-Kaas 4 substep on (position, phi, v, w), q = exp(phi) q0.
 
     The four stages run in `integrators.rk4`'s `lax.scan`: one evaluation in
     the compiled graph. Unrolled, XLA:CPU compiled the step for 70-145 s and
-    re-fused cheap chains across stages (slower, not faster).
+    re-fused cheap chains across stages (slower, not faster). `unroll=True`
+    (the GPU kernel, `cable_pallas`) writes them out.
     """
     dtype = jnp.result_type(position[0])
 
@@ -154,11 +155,11 @@ def _rkmk4(p, position, quat, v, w, torque, h, gyroscopic):
         return (vv, _dexp_inv(phi, ww), xdd[:3], xdd[3:])
 
     zero = tuple(jnp.zeros((), dtype) for _ in range(3))
-    c, phi, vn, wn = integrators.rk4(f, (position, zero, v, w), h)
+    c, phi, vn, wn = integrators.rk4(f, (position, zero, v, w), h, unroll=unroll)
     return c, quat_normalize(quat_mul(quat_exp(phi), quat)), vn, wn
 
 
-def _semi_implicit_euler(p, position, quat, v, w, torque, h, gyroscopic):
+def _semi_implicit_euler(p, position, quat, v, w, torque, h, gyroscopic, unroll: bool = False):
     """Symplectic (semi-implicit) Euler: velocities first, then the pose with
     the new velocities; the orientation by the exact exponential."""
     xdd = accelerations(p, position, rotation(quat), v, w, torque, gyroscopic)[0]
@@ -167,6 +168,16 @@ def _semi_implicit_euler(p, position, quat, v, w, torque, h, gyroscopic):
     c = axpy(h, vn, position)
     q = quat_normalize(quat_mul(quat_exp(tuple(h * x for x in wn)), quat))
     return c, q, vn, wn
+
+
+def advance(p, s, tau, h, substeps: int, gyroscopic: int, integrator: int = RK4,
+            unroll: bool = False):
+    """`substeps` substeps of h [s], written out, on s = (position, quat, velocity,
+    omega) as tuples of scalars, under torques tau (tuple of 6) [N m]."""
+    sub = _rkmk4 if integrator == RK4 else _semi_implicit_euler
+    for _ in range(substeps):
+        s = sub(p, *s, tau, h, gyroscopic, unroll)
+    return s
 
 
 def step(p, position, quat, velocity, omega, torque, dt, substeps: int, gyroscopic: int,
@@ -179,22 +190,18 @@ def step(p, position, quat, velocity, omega, torque, dt, substeps: int, gyroscop
     Returns:
       (position, quat, velocity, omega) as arrays.
     """
-    sub = _rkmk4 if integrator == RK4 else _semi_implicit_euler
     h = dt / substeps
     tau = unpack(torque, N)
-
-    def one(s):
-        return sub(p, s[0], s[1], s[2], s[3], tau, h, gyroscopic)
-
     s = (unpack(position, 3), unpack(quat, 4), unpack(velocity, 3), unpack(omega, 3))
     if substeps <= MAX_UNROLLED_SUBSTEPS:
-        for _ in range(substeps):
-            s = one(s)
-        return tuple(pack(x) for x in s)
-    arrays = tuple(pack(x) for x in s)
-    body = lambda a, _: (tuple(pack(x) for x in one(tuple(unpack(y, y.shape[0]) for y in a))),  # noqa: E731
-                         None)
-    return jax.lax.scan(body, arrays, None, length=substeps)[0]
+        return tuple(pack(x) for x in advance(p, s, tau, h, substeps, gyroscopic, integrator))
+
+    def body(arrays, _):
+        one = advance(p, tuple(unpack(y, y.shape[0]) for y in arrays), tau, h, 1, gyroscopic,
+                      integrator)
+        return tuple(pack(x) for x in one), None
+
+    return jax.lax.scan(body, tuple(pack(x) for x in s), None, length=substeps)[0]
 
 
 def joints(p, position, quat, velocity, omega):

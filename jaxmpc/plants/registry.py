@@ -28,7 +28,9 @@ from jaxmpc.core.quaternions import identity_quaternion
 from jaxmpc.plants import cable_robot, pendulum
 from jaxmpc.plants.base import Plant
 
-BACKENDS = ("jax", "mjx")
+BACKENDS = ("jax", "mjx", "pallas")
+PALLAS_PLANTS = ("cable_robot",)
+"""Plants whose step has a fused kernel (`jaxmpc.plants.cable_pallas`)."""
 
 
 class PlantKind(NamedTuple):
@@ -165,17 +167,30 @@ def get(name: str) -> PlantKind:
     return KINDS[name]
 
 
-def dynamics(name: str, backend: str = "jax") -> Plant:
-    """The plant contract of `name` on `backend` ("jax": hand-written; "mjx": MuJoCo
-    MJX, imported on demand so that `import jaxmpc` never imports mujoco)."""
+def check_backend(name: str, backend: str) -> None:
+    """Raises ValueError for an unknown backend, or one that `name` does not have."""
     if backend not in BACKENDS:
         raise ValueError(f"backend: got {backend!r}; expected one of {BACKENDS}")
+    if backend == "pallas" and name not in PALLAS_PLANTS:
+        raise ValueError(f"backend: 'pallas' exists for {PALLAS_PLANTS} only; got plant {name!r}")
+
+
+def dynamics(name: str, backend: str = "jax") -> Plant:
+    """The plant contract of `name` on `backend`: "jax", hand-written; "mjx", MuJoCo
+    MJX (imported on demand, so that `import jaxmpc` never imports mujoco); "pallas",
+    the hand-written plant whose step runs as one fused kernel under vmap (on a GPU;
+    elsewhere in Pallas' interpreter, slowly; see `jaxmpc.plants.cable_pallas`)."""
+    check_backend(name, backend)
     if backend == "mjx":
         from jaxmpc.plants import mjx
 
         return mjx.contract_plant(name)
+    if backend == "pallas":
+        from jaxmpc.plants import cable_pallas
+
+        return get(name).dynamics._replace(step=cable_pallas.step)
     return get(name).dynamics
 
 
-__all__ = ["BACKENDS", "CABLE_ROBOT", "KINDS", "PENDULUM", "PLANTS", "PlantKind", "dynamics",
-           "get"]
+__all__ = ["BACKENDS", "CABLE_ROBOT", "KINDS", "PALLAS_PLANTS", "PENDULUM", "PLANTS", "PlantKind",
+           "check_backend", "dynamics", "get"]
