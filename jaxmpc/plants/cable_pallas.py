@@ -61,9 +61,11 @@ def _columns(x, batched: bool, n: int) -> jax.Array:
 
 
 def _batch_last(columns: list, rows: int, lanes: int, dtype) -> jax.Array:
-    """(rows, lanes) array: the columns side by side, transposed and zero-padded."""
+    """(rows, lanes) array: the columns side by side, transposed, padded with zero rows
+    and with copies of the last variant (so padding lanes compute a real plant)."""
     m = jnp.concatenate([c.astype(dtype) for c in columns], axis=1).T
-    return jnp.pad(m, ((0, rows - m.shape[0]), (0, lanes - m.shape[1])))
+    m = jnp.pad(m, ((0, 0), (0, lanes - m.shape[1])), mode="edge")
+    return jnp.pad(m, ((0, rows - m.shape[0]), (0, 0)))
 
 
 def step_lanes(p, position, quat, velocity, omega, torque, dt: float, substeps: int,
