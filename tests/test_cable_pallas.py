@@ -37,6 +37,8 @@ def batch():
     v = jnp.asarray(rng.normal(scale=0.5, size=(N, 3)))
     w = jnp.asarray(rng.normal(scale=1.0, size=(N, 3)))
     tau = jnp.asarray(rng.uniform(-0.6, 0.0, (N, 6)))
+    # Per-variant values differ from lane to lane, so that a kernel reading a parameter
+    # from the wrong lane fails the comparison.
     mass = p.mass * jnp.asarray(1 + rng.uniform(-0.3, 0.3, N))
     return p, cr.CableRobotState(c, q, v, w), tau, mass
 
@@ -53,9 +55,16 @@ def test_kernel_equals_the_xla_step(batch):
         shared = lambda step, ps=ps: compiled(jax.vmap(  # noqa: E731
             lambda s, t: step(ps, s, t, 2e-3)), s, tau)
         _close(shared(cable_pallas.step)(s, tau), shared(cr.step)(s, tau))
+    # Per variant: the mass, one pulley radius (a per-axis parameter given as a scalar)
+    # and six viscous frictions (one per axis).
+    radius = p.pulley_radius * (mass / p.mass)
+    friction = p.viscous_friction * jnp.linspace(0.5, 1.5, 6)[None, :] * (mass / p.mass)[:, None]
     per_variant = lambda step: compiled(jax.vmap(  # noqa: E731
-        lambda m, s, t: step(dataclasses.replace(p, mass=m), s, t, 2e-3)), mass, s, tau)
-    _close(per_variant(cable_pallas.step)(mass, s, tau), per_variant(cr.step)(mass, s, tau))
+        lambda m, r, f, s, t: step(dataclasses.replace(p, mass=m, pulley_radius=r,
+                                                       viscous_friction=f), s, t, 2e-3)),
+        mass, radius, friction, s, tau)
+    _close(per_variant(cable_pallas.step)(mass, radius, friction, s, tau),
+           per_variant(cr.step)(mass, radius, friction, s, tau))
     one = jax.tree_util.tree_map(lambda x: x[0], s)  # unbatched: the XLA step itself
     unbatched = lambda step: jax.jit(lambda s, t: step(p, s, t, 2e-3))  # noqa: E731
     _close(unbatched(cable_pallas.step)(one, tau[0]), unbatched(cr.step)(one, tau[0]))

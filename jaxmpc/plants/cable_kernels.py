@@ -40,8 +40,12 @@ RK4, SEMI_IMPLICIT_EULER = 0, 1
 MAX_UNROLLED_SUBSTEPS = 4
 
 
+PER_AXIS_FIELDS = ("pulley_radius", "pulley_inertia", "viscous_friction")
+"""The parameters these kernels read through `_axis`: a scalar or a (6,) array."""
+
+
 def _axis(x, i):
-    """Entry i of a per-axis parameter given as a scalar or a (6,) array."""
+    """Entry i of a per-axis parameter (PER_AXIS_FIELDS) given as a scalar or a (6,) array."""
     return x if jnp.ndim(x) == 0 else x[i]
 
 

@@ -38,6 +38,20 @@ def _pow2(n: int) -> int:
     return 1 << max(0, int(n) - 1).bit_length()
 
 
+class _SameOnEveryAxis:
+    """A per-axis parameter given as one scalar per variant, inside the kernel: every
+    axis index reads the same (BLOCK,) row (`cable_kernels._axis` would otherwise index
+    the lanes of the row)."""
+
+    shape, ndim = (cable_kernels.N,), 1
+
+    def __init__(self, row):
+        self.row = row
+
+    def __getitem__(self, index):
+        return self.row
+
+
 class _Lanes:
     """A per-variant array parameter inside the kernel: indexing it down to one
     element loads that element's row, a (BLOCK,) vector of lanes."""
@@ -86,7 +100,10 @@ def step_lanes(p, position, quat, velocity, omega, torque, dt: float, substeps: 
     from jax.experimental import pallas as pl
 
     state = (position, quat, velocity, omega, torque)
-    p_leaves, p_tree = jax.tree_util.tree_flatten(p)
+    p_paths, p_tree = jax.tree_util.tree_flatten_with_path(p)
+    p_leaves = [x for _, x in p_paths]
+    per_axis = [jax.tree_util.keystr(k).lstrip(".") in cable_kernels.PER_AXIS_FIELDS
+                for k, _ in p_paths]
     if batched is None:
         p_batched, s_batched = [True] * len(p_leaves), [True] * len(state)
     else:
@@ -105,8 +122,13 @@ def step_lanes(p, position, quat, velocity, omega, torque, dt: float, substeps: 
     n_out = sum(STATE_FIELDS)
 
     def kernel(params_ref, state_ref, out_ref):
-        views = [params_ref[int(o), :] if not s else _Lanes(params_ref, int(o), tuple(s))
-                 for o, s in zip(offsets, shapes)]
+        def view(offset, shape, axis):
+            if shape:
+                return _Lanes(params_ref, int(offset), tuple(shape))
+            row = params_ref[int(offset), :]
+            return _SameOnEveryAxis(row) if axis else row
+
+        views = [view(o, s, a) for o, s, a in zip(offsets, shapes, per_axis)]
         pk = jax.tree_util.tree_unflatten(p_tree, views)
         rows = [state_ref[k, :] for k in range(n_state)]
         bounds = np.cumsum((0,) + STATE_FIELDS)
