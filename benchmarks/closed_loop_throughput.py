@@ -63,8 +63,8 @@ def main() -> None:
                 raise
             rate = n * cfg.n_steps / t
             rows.append((plant, backend, n, cfg.n_steps, rate, t, first))
-            print(f"  {plant} ({backend}) batch {n}: {rate:.3e} variant-steps/s (run {t:.2f} s, first call "
-                  f"{first:.1f} s)", flush=True)
+            print(f"  {plant} ({backend}) batch {n}: {rate:.3e} variant-steps/s (run {t:.2f} s, "
+                  f"first call {first:.1f} s)", flush=True)
     print()
     print(f"{'plant':<12} {'backend':<7} {'batch':>9} {'steps':>6} {'v-steps/s':>11} "
           f"{'target':>9} {'run [s]':>8} {'first call [s]':>15}")

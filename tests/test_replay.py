@@ -86,23 +86,28 @@ def test_every_row_replays_bit_for_bit(folder):
         assert r.metrics.traces.y.shape == (r.cfg.n_steps, 1)
 
 
-def test_replay_programs_compiled_by_the_sweep_replay_bit_for_bit(folder, tmp_path, monkeypatch):
-    # On an accelerator the sweep starts compiling the report's traced programs beside
-    # its own; pretend to be one (a CPU would return {}) and replay through them.
+def test_a_traced_sweep_hands_its_programs_to_the_replays(folder, tmp_path, monkeypatch):
+    # On an accelerator the chunks run the replays' traced programs (traces dropped on the
+    # device) and the report reuses them; pretend to be one (a CPU runs untraced).
+    import pandas as pd
+
     from jaxmpc.sweep import run
 
     spec = sweep.load_spec(folder.parent.parent / "spec.toml")
     monkeypatch.setattr(run.jax, "default_backend", lambda: "gpu")
-    monkeypatch.setattr(run, "usable_cores", lambda: 8)
+    assert run.runs_traced(spec, 5)
     result = sweep.run_sweep(spec, tmp_path / "tiny", progress=False, say=lambda m: None,
                              replay_programs=True)
     assert set(result.replay_programs) == {("mpc", ()), ("pid", ())}
+    assert all(cfg.traces for _, cfg in result.replay_programs.values())
+    # The same rows as the untraced sweep, bit for bit, and exact replays through them.
+    pd.testing.assert_frame_equal(Replayer(folder).table, Replayer(result.out_dir).table)
     replayer = Replayer(result.out_dir, programs=result.replay_programs)
     for row in (0, 13):
         assert replayer.replay(row).exact
-    assert all(cfg.traces for _, cfg in replayer._runners.values())
-    monkeypatch.setattr(run, "usable_cores", lambda: 3)  # no room beside the sweep's two
-    assert run.replay_compiles(spec, 5) == {}
+    assert replayer._runners.keys() == result.replay_programs.keys()  # nothing compiled anew
+    monkeypatch.setattr(run, "MAX_TRACE_BYTES", 1000)  # traces too large: untraced chunks
+    assert not run.runs_traced(spec, 5)
 
 
 def test_public_api_and_overlay(folder):

@@ -26,20 +26,19 @@ import dataclasses
 import json
 import tempfile
 import warnings
-from concurrent.futures import Future
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from jaxmpc import rollout as ro
 from jaxmpc.io.results import MARKER, load_table, machine_metadata
 from jaxmpc.io.toml import parse_toml
-from jaxmpc.sweep.run import (METRIC_COLUMNS, Job, compile_runners, metric_columns, plan,
-                              program_of, run_job, variant_sharding)
+from jaxmpc.sweep.run import (MAX_TRACE_BYTES, METRIC_COLUMNS, Job, compile_runners,
+                              metric_columns, plan, program_of, run_job, trace_bytes,
+                              variant_sharding)
 from jaxmpc.sweep.spec import SweepSpec, loop_config, parse_spec
 
 LOWER_IS_WORSE = ("min_tension",)
@@ -47,7 +46,6 @@ LOWER_IS_WORSE = ("min_tension",)
 FLAG_RANK = {"diverged": "rms_error", "slack_cable": "min_tension",
              "fk_not_converged": "max_fk_residual"}
 """The metric that ranks the rows of each flagged status, worst first."""
-MAX_TRACE_BYTES = 4 << 30
 
 
 class ReplayMismatch(ValueError):
@@ -245,8 +243,8 @@ class Replayer:
         self.table = load_table(self.folder).reset_index(drop=True)
         self.max_trace_bytes = max_trace_bytes
         self.jobs = list(plan(self.spec, self.chunk))
-        # {program: (runner, cfg) or a Future of it}: `programs` are traced programs the
-        # sweep started compiling (SweepResult.replay_programs).
+        # {program: (runner, cfg)}; `programs`: the sweep's own traced programs
+        # (SweepResult.replay_programs).
         self._runners: dict = dict(programs or {})
         self._last: tuple = (None, None)  # the last chunk run (one chunk of traces is kept)
 
@@ -262,17 +260,12 @@ class Replayer:
             raise ValueError(f"replay: variant {variant} is not in the sweep's plan")
         return dataclasses.replace(other, index=-1, controller=controller, file="")
 
-    def trace_bytes(self, cfg: ro.LoopConfig) -> int:
-        """The memory of one chunk's traces (t, y, ref, q_meas, u, 6 tensions)."""
-        itemsize = np.dtype(jnp.result_type(float)).itemsize
-        return self.chunk * cfg.n_steps * (1 + 4 * cfg.n_joints + 6) * itemsize
-
     def _check_trace_memory(self, job: Job) -> None:
         cfg = loop_config(self.spec, job.controller, job.static, traces=True)
-        if self.trace_bytes(cfg) > self.max_trace_bytes:
+        if trace_bytes(self.chunk, cfg) > self.max_trace_bytes:
             raise ValueError(
                 f"replay: the traces of a chunk of {self.chunk} variants take "
-                f"{self.trace_bytes(cfg) / 2**30:.3g} GiB, over max_trace_bytes = "
+                f"{trace_bytes(self.chunk, cfg) / 2**30:.3g} GiB, over max_trace_bytes = "
                 f"{self.max_trace_bytes / 2**30:.3g} GiB; the exact replay runs the "
                 "sweep's whole chunk: replay on a machine with the memory, or raise the limit")
 
@@ -296,8 +289,6 @@ class Replayer:
         key = program_of(job)
         if key not in self._runners:
             self.prepare_jobs([job])
-        if isinstance(self._runners[key], Future):
-            self._runners[key] = self._runners[key].result()
         runner, cfg = self._runners[key]
         run_key = (job.controller, job.rows.start)
         if self._last[0] != run_key:

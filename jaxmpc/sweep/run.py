@@ -6,7 +6,9 @@ last chunk of a group is padded). All of a sweep's programs are compiled before
 the first chunk runs, side by side in threads (XLA compiles without the GIL), so
 a sweep of several controllers or groups waits for its slowest compile, not for
 their sum; with the compile cache on, each program is traced once over all runs
-(`jaxmpc.core.cache.exported`). Chunks are sharded over all local devices along
+(`jaxmpc.core.cache.exported`). On an accelerator a sweep followed by a report runs
+the replays' traced programs, so the report compiles nothing more (`runs_traced`);
+chunk k+1 is dispatched before chunk k is written. Chunks are sharded over all local devices along
 the variant axis (on a CPU, `jaxmpc.core.devices` splits the cores into several
 devices). Each chunk is written atomically as its own Parquet file with a
 checksum (`jaxmpc.io.results`); `resume` verifies every finished chunk and
@@ -20,7 +22,7 @@ from __future__ import annotations
 
 import os
 import time
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterator
@@ -181,13 +183,12 @@ def program_of(job: Job) -> tuple:
     return (job.controller, tuple(job.static.items()))
 
 
-def start_compiles(spec: SweepSpec, jobs: list[Job], chunk: int, sharding=None,
-                   workers: int | None = None, **changes) -> dict[tuple, Future]:
-    """Starts compiling every program `jobs` need and returns at once:
-    {program_of(job): Future of (compiled runner, LoopConfig)}. Each program is
-    lowered on its first job's chunk and compiled ahead of time, `workers` at once
-    (default: one per program, at most the usable cores), in threads (XLA compiles
-    without the GIL). `changes` go to every LoopConfig (the replay's `traces=True`)."""
+def compile_runners(spec: SweepSpec, jobs: list[Job], chunk: int, sharding=None,
+                    workers: int | None = None, **changes) -> dict:
+    """{program_of(job): (compiled runner, LoopConfig)} for every program `jobs` need,
+    each lowered on its first job's chunk and compiled ahead of time, `workers` at
+    once (default: one per program, at most the usable cores), in threads (XLA
+    compiles without the GIL). `changes` go to every LoopConfig (`traces=True`)."""
     first: dict = {}
     for job in jobs:
         first.setdefault(program_of(job), job)
@@ -202,31 +203,31 @@ def start_compiles(spec: SweepSpec, jobs: list[Job], chunk: int, sharding=None,
 
     if not first:
         return {}
-    pool = ThreadPoolExecutor(workers or max(1, min(len(first), usable_cores())))
-    futures = {key: pool.submit(build, job) for key, job in first.items()}
-    pool.shutdown(wait=False)  # the threads end with their compiles
-    return futures
+    workers = workers or max(1, min(len(first), usable_cores()))
+    with ThreadPoolExecutor(workers) as pool:
+        built = list(pool.map(build, first.values()))
+    return dict(zip(first, built))
 
 
-def compile_runners(spec: SweepSpec, jobs: list[Job], chunk: int, sharding=None,
-                    workers: int | None = None, **changes) -> dict:
-    """{program_of(job): (compiled runner, LoopConfig)} for every program `jobs` need,
-    compiled side by side (`start_compiles`), once all are done."""
-    return {key: f.result() for key, f in
-            start_compiles(spec, jobs, chunk, sharding, workers, **changes).items()}
+MAX_TRACE_BYTES = 4 << 30
+"""The largest traces of one chunk that a replay (or a traced sweep) will hold."""
 
 
-def replay_compiles(spec: SweepSpec, chunk: int, sharding=None) -> dict[tuple, Future]:
-    """Starts compiling, in the background, the traced programs a report's replays
-    will run, where that costs the sweep nothing: on an accelerator (the host's cores
-    are idle while the chunks run there) and for at most as many programs as there
-    are usable cores beside the sweep's own. {} otherwise (the report then compiles
-    what it replays)."""
-    jobs = list(plan(spec, chunk))
-    programs = {program_of(j) for j in jobs}
-    if jax.default_backend() == "cpu" or 2 * len(programs) > usable_cores():
-        return {}
-    return start_compiles(spec, jobs, chunk, sharding, traces=True)
+def trace_bytes(chunk: int, cfg: ro.LoopConfig) -> int:
+    """The memory of one chunk's traces (t, y, ref, q_meas, u, 6 tensions)."""
+    itemsize = np.dtype(jnp.result_type(float)).itemsize
+    return chunk * cfg.n_steps * (1 + 4 * cfg.n_joints + 6) * itemsize
+
+
+def runs_traced(spec: SweepSpec, chunk: int) -> bool:
+    """Whether a sweep followed by a report's replays runs its traced programs (the
+    replay's, `traces=True`) for the chunks, dropping the traces on the device: on an
+    accelerator, where a chunk's traces fit in MAX_TRACE_BYTES. The replays then reuse
+    the sweep's compiled programs (half the compiles; on a GPU, compiling dominates a
+    sweep) and are exact by construction. On a CPU the chunks run untraced."""
+    return jax.default_backend() != "cpu" and all(
+        trace_bytes(chunk, loop_config(spec, c, traces=True)) <= MAX_TRACE_BYTES
+        for c in spec.controllers)
 
 
 def dispatch_job(runner, spec: SweepSpec, job: Job, chunk: int, sharding=None) -> ro.Metrics:
@@ -271,8 +272,8 @@ class SweepResult:
     compile_s: float = 0.0
     """Wall time of compiling every program (side by side) [s]."""
     replay_programs: dict = field(default_factory=dict)
-    """{program: Future of (traced runner, LoopConfig)} started for the report's replays
-    (`replay_compiles`); pass it to `Replayer(programs=...)`."""
+    """{program: (traced runner, LoopConfig)}: the sweep's own programs when it ran them
+    traced (`runs_traced`); pass it to `Replayer(programs=...)`."""
 
 
 def _metadata(spec: SweepSpec, chunk: int) -> dict:
@@ -325,8 +326,8 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, resume: bool = False, for
       chunk_filter: run only the chunks whose index it accepts (the share of one
         process when several hosts split a sweep; see the README). Sharing
         processes lock the folder together, against any exclusive writer.
-      replay_programs: also start compiling the traced programs that a report's
-        replays run (`replay_compiles`); SweepResult.replay_programs holds them.
+      replay_programs: a report's replays follow: where `runs_traced`, the chunks run
+        the replays' traced programs, and SweepResult.replay_programs holds them.
     Raises:
       ValueError (too large, other spec), FileExistsError, OutputError (a folder
       that is not jaxmpc's, or one in use by another process).
@@ -356,9 +357,9 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, resume: bool = False, for
             todo.append(job)
         sharding = variant_sharding()
         t0 = time.perf_counter()
-        runners = start_compiles(spec, todo, chunk, sharding)
-        traced = replay_compiles(spec, chunk, sharding) if replay_programs else {}
-        runners = {key: f.result() for key, f in runners.items()}
+        traced = replay_programs and runs_traced(spec, chunk)
+        runners = compile_runners(spec, todo, chunk, sharding,
+                                  **({"traces": True} if traced else {}))
         compile_s = time.perf_counter() - t0
         done_steps = 0
         bar = tqdm(total=sum(len(j.rows) for j in todo), unit="variant", disable=not progress,
@@ -368,7 +369,8 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, resume: bool = False, for
         running = None
         for job in [*todo, None]:
             ahead = None if job is None else (job, dispatch_job(runners[program_of(job)][0],
-                                                                spec, job, chunk, sharding))
+                                                                spec, job, chunk, sharding)
+                                              ._replace(traces=None))  # stay on the device
             if running is not None:
                 done, metrics = running[0], collect_job(running[1], running[0])
                 cfg = runners[program_of(done)][1]
@@ -386,7 +388,7 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, resume: bool = False, for
                                              "finished": table_path is not None})
     return SweepResult(out, table_path, spec.n_variants * len(spec.controllers), seconds,
                        done_steps / max(seconds - compile_s, 1e-9), recomputed, compile_s,
-                       traced)
+                       runners if traced else {})
 
 
 def _write_rows(path: Path, spec: SweepSpec, job: Job, metrics: ro.Metrics,
@@ -426,7 +428,7 @@ def _assemble(out: Path, spec: SweepSpec, chunk: int) -> Path | None:
     return table_path
 
 
-__all__ = ["Job", "METRIC_COLUMNS", "STATUSES", "SweepResult", "check_size", "chunk_size",
-           "chunk_values", "collect_job", "compile_runners", "dispatch_job", "make_chunk_runner",
-           "metric_columns", "plan", "program_of", "projected_size", "replay_compiles",
-           "run_job", "run_sweep", "start_compiles", "variant_sharding"]
+__all__ = ["Job", "MAX_TRACE_BYTES", "METRIC_COLUMNS", "STATUSES", "SweepResult", "check_size",
+           "chunk_size", "chunk_values", "collect_job", "compile_runners", "dispatch_job",
+           "make_chunk_runner", "metric_columns", "plan", "program_of", "projected_size",
+           "run_job", "run_sweep", "runs_traced", "trace_bytes", "variant_sharding"]
