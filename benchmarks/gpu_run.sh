@@ -43,7 +43,7 @@ else
   B_LOOP="10000 100000 1000000"; B_ROBOT="300000 1000000"; B_BACKEND="16384 131072"
   B_STAGE=1000000; SWEEP=sweeps/hp_mismatch_payload.toml
   declare -A CAP=([loop]=130 [backend]=100 [stages]=90 [sweep]=140 [warm]=70 [sweep_1m]=120 [cpu]=75
-                  [kernel]=120)
+                  [kernel]=150)
 fi
 
 sweep() {  # name spec cap
@@ -83,7 +83,7 @@ cpu_ratio) log "closed loop vs MuJoCo C on 2 pinned host cores (JAX on the CPU)"
     | tee "$OUT/closed_loop_vs_mujoco_cpu2.txt" ;;
 kernel) log "robot plant step: XLA against the fused Pallas kernel"
   timeout ${CAP[kernel]} python3 benchmarks/plant_kernel.py \
-    $([ "$SMOKE" != "0" ] || echo "--batches 10000 100000 1000000") 2>&1 | quiet \
+    $([ "$SMOKE" != "0" ] || echo "--batches 100000 1000000") 2>&1 | quiet \
     | tee "$OUT/plant_kernel.txt" ;;
 loop_pallas) log "closed-loop throughput, robot, both plant steps"
   timeout ${CAP[loop]} python3 benchmarks/closed_loop_throughput.py --plants cable_robot \

@@ -154,13 +154,16 @@ def exported(fn, args: tuple, key: str, folder: str | os.PathLike | None = None)
     if folder is None or not _serializable():
         return fn
     ident = repr((source_digest(), jax.__version__, jax.lib.__version__,
-                  jax.config.jax_enable_x64, [str(d) for d in jax.devices()], key,
-                  _arguments_key(args)))
+                  jax.config.jax_enable_x64, [(str(d), d.device_kind) for d in jax.devices()],
+                  key, _arguments_key(args)))
     path = folder / f"{hashlib.sha256(ident.encode()).hexdigest()}.jaxexport"
     try:
         program = jax.export.deserialize(bytearray(path.read_bytes()))
     except Exception:  # noqa: BLE001 - missing, truncated or from another jax: trace anew
-        program = jax.export.export(fn)(*args)
+        # The fused plant kernel (backend "pallas") is a Triton custom call, compiled for
+        # this card's architecture: the key names the card.
+        program = jax.export.export(fn, disabled_checks=[
+            jax.export.DisabledSafetyCheck.custom_call("triton_kernel_call")])(*args)
         try:
             folder.mkdir(parents=True, exist_ok=True)
             tmp = path.with_suffix(f".{os.getpid()}.tmp")

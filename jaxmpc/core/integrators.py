@@ -19,25 +19,27 @@ def _axpy(a, x, y):
     return jax.tree_util.tree_map(lambda xi, yi: yi + a * xi, x, y)
 
 
-def rk4(f: Callable[[Y], Y], y: Y, h, unroll: bool = False) -> Y:
+def rk4(f: Callable[[Y], Y], y: Y, h, stages: str = "scan") -> Y:
     """One classical Runge-Kutta step of y' = f(y) with step h (4th order).
 
-    `y` and `f(y)` are pytrees of the same structure. By default the four
-    stages run in a `lax.scan`, so `f` appears once in the compiled graph: for
-    the cable robot this cuts compile time about fourfold (and unrolled, XLA
-    re-fuses cheap chains across stages). `unroll=True` writes the stages out
-    (same arithmetic): for a cheap `f` such as the pendulum's it saves the
-    loop (on a GPU, a loop iteration is a kernel launch and a host sync).
+    `y` and `f(y)` are pytrees of the same structure. `stages` says how the four
+    stages are written (same arithmetic in each):
+      "scan" (default): a `lax.scan` over the stage coefficients, so `f` appears once
+        in the compiled graph: for the cable robot this cuts compile time about
+        fourfold (and unrolled, XLA re-fuses cheap chains across stages);
+      "unrolled": written out: for a cheap `f` such as the pendulum's it saves the
+        loop (on a GPU, a loop iteration is a kernel launch and a host sync);
+      "fori": a `lax.fori_loop` whose coefficients are selected from the stage index
+        (no stacked arrays): the form a Pallas GPU kernel can lower (`cable_pallas`).
     """
     dtype = jnp.result_type(*jax.tree_util.tree_leaves(y))
-    if unroll:
+    if stages == "unrolled":
         acc, k = y, None
         for shift, weight in zip(_STAGE_SHIFT, _STAGE_WEIGHT):
             k = f(y if k is None else _axpy(jnp.asarray(shift, dtype) * h, k, y))
             acc = _axpy(jnp.asarray(weight, dtype) * h, k, acc)
         return acc
-    shifts = jnp.asarray(_STAGE_SHIFT, dtype)
-    weights = jnp.asarray(_STAGE_WEIGHT, dtype)
+    zeros = jax.tree_util.tree_map(jnp.zeros_like, y)
 
     def stage(carry, coeffs):
         acc, k_prev = carry
@@ -45,6 +47,17 @@ def rk4(f: Callable[[Y], Y], y: Y, h, unroll: bool = False) -> Y:
         k = f(_axpy(shift * h, k_prev, y))
         return (_axpy(weight * h, k, acc), k), None
 
-    zeros = jax.tree_util.tree_map(jnp.zeros_like, y)
+    if stages == "fori":
+        def indexed(i, carry):
+            middle = (i == 1) | (i == 2)
+            shift = jnp.where(i == 0, 0.0, jnp.where(middle, 0.5, 1.0)).astype(dtype)
+            weight = jnp.where(middle, 1 / 3, 1 / 6).astype(dtype)
+            return stage(carry, (shift, weight))[0]
+
+        return jax.lax.fori_loop(0, len(_STAGE_SHIFT), indexed, (y, zeros))[0]
+    if stages != "scan":
+        raise ValueError(f"stages: got {stages!r}; expected 'scan', 'unrolled' or 'fori'")
+    shifts = jnp.asarray(_STAGE_SHIFT, dtype)
+    weights = jnp.asarray(_STAGE_WEIGHT, dtype)
     (out, _), _ = jax.lax.scan(stage, (y, zeros), (shifts, weights))
     return out

@@ -139,13 +139,13 @@ def _dexp_inv(phi, w):
     return tuple(w[k] - 0.5 * c[k] + cross(phi, c)[k] / 12.0 for k in range(3))
 
 
-def _rkmk4(p, position, quat, v, w, torque, h, gyroscopic, unroll: bool = False):
+def _rkmk4(p, position, quat, v, w, torque, h, gyroscopic, stages: str = "scan"):
     """One RK-Munthe-Kaas 4 substep on (position, phi, v, w), q = exp(phi) q0.
 
     The four stages run in `integrators.rk4`'s `lax.scan`: one evaluation in
     the compiled graph. Unrolled, XLA:CPU compiled the step for 70-145 s and
-    re-fused cheap chains across stages (slower, not faster). `unroll=True`
-    (the GPU kernel, `cable_pallas`) writes them out.
+    re-fused cheap chains across stages (slower, not faster). `stages`: see
+    `integrators.rk4` (the GPU kernel, `cable_pallas`, loops with "fori").
     """
     dtype = jnp.result_type(position[0])
 
@@ -158,12 +158,12 @@ def _rkmk4(p, position, quat, v, w, torque, h, gyroscopic, unroll: bool = False)
         xdd = accelerations(p, c, R, vv, ww, torque, gyroscopic)[0]
         return (vv, _dexp_inv(phi, ww), xdd[:3], xdd[3:])
 
-    zero = tuple(jnp.zeros((), dtype) for _ in range(3))
-    c, phi, vn, wn = integrators.rk4(f, (position, zero, v, w), h, unroll=unroll)
+    zero = tuple(jnp.zeros_like(position[0]) for _ in range(3))  # (in a kernel: lanes)
+    c, phi, vn, wn = integrators.rk4(f, (position, zero, v, w), h, stages)
     return c, quat_normalize(quat_mul(quat_exp(phi), quat)), vn, wn
 
 
-def _semi_implicit_euler(p, position, quat, v, w, torque, h, gyroscopic, unroll: bool = False):
+def _semi_implicit_euler(p, position, quat, v, w, torque, h, gyroscopic, stages: str = ""):
     """Symplectic (semi-implicit) Euler: velocities first, then the pose with
     the new velocities; the orientation by the exact exponential."""
     xdd = accelerations(p, position, rotation(quat), v, w, torque, gyroscopic)[0]
@@ -175,12 +175,18 @@ def _semi_implicit_euler(p, position, quat, v, w, torque, h, gyroscopic, unroll:
 
 
 def advance(p, s, tau, h, substeps: int, gyroscopic: int, integrator: int = RK4,
-            unroll: bool = False):
-    """`substeps` substeps of h [s], written out, on s = (position, quat, velocity,
-    omega) as tuples of scalars, under torques tau (tuple of 6) [N m]."""
+            loops: bool = False):
+    """`substeps` substeps of h [s] on s = (position, quat, velocity, omega) as tuples
+    of scalars, under torques tau (tuple of 6) [N m]: written out, or with `loops`
+    in `lax.fori_loop`s over the substeps and the RK4 stages (one evaluation in the
+    code: the GPU kernel's form, `cable_pallas`)."""
     sub = _rkmk4 if integrator == RK4 else _semi_implicit_euler
+    stages = "fori" if loops else "scan"
+    one = lambda s: sub(p, *s, tau, h, gyroscopic, stages)  # noqa: E731
+    if loops:
+        return jax.lax.fori_loop(0, substeps, lambda _, s: one(s), s)
     for _ in range(substeps):
-        s = sub(p, *s, tau, h, gyroscopic, unroll)
+        s = one(s)
     return s
 
 

@@ -6,8 +6,9 @@ many fusions, and their intermediates go through the card's memory: XLA counts
 (docs/issue13.md). In one kernel every intermediate stays in registers; memory
 sees the inputs and outputs only (about 0.5 kB per variant-step).
 
-The kernel runs the very functions of `cable_kernels` (`advance`, RK4 stages
-written out) on lanes: inside it each scalar of that code is a (BLOCK,) vector
+The kernel runs the very functions of `cable_kernels` (`advance`, with the
+substeps and RK4 stages in loops: one evaluation in the code, as Triton compiled
+eight written-out ones for minutes) on lanes: inside it each scalar of that code is a (BLOCK,) vector
 of variants, loaded from one row of a batch-last array. So the arithmetic is the
 plant's own; the tests check it against the XLA step in float64.
 
@@ -135,7 +136,7 @@ def step_lanes(p, position, quat, velocity, omega, torque, dt: float, substeps: 
         s = tuple(tuple(rows[a:b]) for a, b in zip(bounds[:-1], bounds[1:]))
         tau = tuple(rows[n_out:n_out + cable_kernels.N])
         s = cable_kernels.advance(pk, s, tau, dt / substeps, substeps, gyroscopic, integrator,
-                                  unroll=True)
+                                  loops=True)
         for k, x in enumerate(v for field in s for v in field):
             out_ref[k, :] = jnp.broadcast_to(x, (BLOCK,)).astype(out_ref.dtype)
 

@@ -158,7 +158,7 @@ def step(p: PendulumParams, state: PendulumState, torque: jax.Array, dt) -> Pend
             state = PendulumState(state.q + h * qd, qd)
         return state
     for _ in range(p.substeps):
-        state = integrators.rk4(f, state, h, unroll=True)
+        state = integrators.rk4(f, state, h, stages="unrolled")
     return state
 
 
