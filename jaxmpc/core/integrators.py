@@ -49,10 +49,13 @@ def rk4(f: Callable[[Y], Y], y: Y, h, stages: str = "scan") -> Y:
 
     if stages == "fori":
         def indexed(i, carry):
-            middle = (i == 1) | (i == 2)
-            shift = jnp.where(i == 0, 0.0, jnp.where(middle, 0.5, 1.0)).astype(dtype)
-            weight = jnp.where(middle, 1 / 3, 1 / 6).astype(dtype)
-            return stage(carry, (shift, weight))[0]
+            # The coefficients as exact polynomials of the stage index t = 0..3 (Pallas'
+            # Triton lowering takes no booleans here): middle(t) = 0, 1, 1, 0 and
+            # last(t) = 0, 0, 0, 1, so shift = 0, 1/2, 1/2, 1 and weight = 1/6, 1/3, 1/3, 1/6.
+            t = i.astype(dtype)
+            middle = t * (3.0 - t) * 0.5
+            last = t * (t - 1.0) * (t - 2.0) * (1.0 / 6.0)
+            return stage(carry, (0.5 * middle + last, (1.0 + middle) / 6.0))[0]
 
         return jax.lax.fori_loop(0, len(_STAGE_SHIFT), indexed, (y, zeros))[0]
     if stages != "scan":
