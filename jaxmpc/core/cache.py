@@ -79,6 +79,8 @@ def enable_compile_cache(cache_dir: str | os.PathLike | None = None,
 # values), and the arguments' shapes, dtypes and shardings.
 
 _SERIALIZED_TYPES: set = set()
+TRITON_TARGETS = ("__gpu$xla.gpu.triton", "triton_kernel_call")
+"""Custom-call targets of a Pallas GPU kernel (jax 0.11: the first), allowed in exports."""
 _REGISTER = threading.Lock()  # sweeps export their programs from several threads
 
 
@@ -163,7 +165,7 @@ def exported(fn, args: tuple, key: str, folder: str | os.PathLike | None = None)
         # The fused plant kernel (backend "pallas") is a Triton custom call, compiled for
         # this card's architecture: the key names the card.
         program = jax.export.export(fn, disabled_checks=[
-            jax.export.DisabledSafetyCheck.custom_call("triton_kernel_call")])(*args)
+            jax.export.DisabledSafetyCheck.custom_call(t) for t in TRITON_TARGETS])(*args)
         try:
             folder.mkdir(parents=True, exist_ok=True)
             tmp = path.with_suffix(f".{os.getpid()}.tmp")
