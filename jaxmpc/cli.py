@@ -23,6 +23,15 @@ def _sweep(args) -> int:
         if args.chunk_size < 1:
             raise ValueError(f"--chunk-size: got {args.chunk_size}; expected an integer >= 1")
         specs = [dataclasses.replace(s, chunk_size=args.chunk_size) for s in specs]
+    if args.backend is not None:
+        from jaxmpc.plants import registry
+
+        for s in specs:
+            try:
+                registry.check_backend(s.plant, args.backend)
+            except ValueError as e:
+                raise ValueError(f"--backend: {e}") from None
+        specs = [dataclasses.replace(s, backend=args.backend) for s in specs]
     outs = [output_dir(args.out, s.name) for s in specs]
     for spec in specs:
         sweep.check_size(spec)
@@ -118,6 +127,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="replace an existing results folder (only one jaxmpc wrote)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--chunk-size", type=int, help="variants per compiled call (overrides the spec)")
+    p.add_argument("--backend", help="plant backend: jax, mjx or pallas (the robot's plant step "
+                                     "as one fused GPU kernel; overrides the spec)")
     p.add_argument("--no-replays", action="store_true",
                    help="leave the replays of the worst flagged rows out of report.html")
     p.set_defaults(func=_sweep, sharded=True)

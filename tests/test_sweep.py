@@ -202,6 +202,34 @@ def test_a_bad_cpu_device_count_is_refused_before_any_work(tmp_path, value):
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.parametrize("backend, says", [("pallas", "'pallas' exists for"),
+                                           ("cuda", "expected one of")])
+def test_a_bad_backend_override_is_refused_before_any_work(tmp_path, backend, says):
+    spec_path = _write(tmp_path)  # a pendulum spec: no fused kernel
+    cmd = [sys.executable, "-m", "jaxmpc.cli", "--no-cache", "sweep", str(spec_path), "--out",
+           str(tmp_path / "out"), "--backend", backend]
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    assert done.returncode == 2 and "--backend" in done.stderr and says in done.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_backend_override_is_recorded_for_resume_and_replay(tmp_path):
+    import dataclasses
+    import json
+
+    from jaxmpc.sweep.replay import spec_of
+
+    spec = sweep.load_spec(_write(tmp_path))
+    out = tmp_path / "out"
+    sweep.run_sweep(spec, out, progress=False, say=lambda m: None)
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["backend"] == "jax" and spec_of(meta, out, lambda m: None).backend == "jax"
+    assert spec_of({**meta, "backend": "mjx"}, out, lambda m: None).backend == "mjx"
+    with pytest.raises(ValueError, match="backend"):  # resuming on another backend
+        sweep.run_sweep(dataclasses.replace(spec, backend="mjx"), out, resume=True,
+                        progress=False)
+
+
 def test_default_cpu_devices_reads_the_environment(monkeypatch):
     from jaxmpc.core import devices
 

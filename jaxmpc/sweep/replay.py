@@ -114,7 +114,9 @@ def spec_of(meta: dict, folder: Path, say: Callable[[str], None] = warn) -> Swee
             copy.write_text(stored["text"])
             section["gains_file"] = str(copy)
         spec = parse_spec(tree, text, base_dir=base, source=source)
-    return dataclasses.replace(spec, chunk_size=int(meta["chunk_size"]))
+    # The command line may have overridden the spec's chunk size and backend.
+    return dataclasses.replace(spec, chunk_size=int(meta["chunk_size"]),
+                               backend=meta.get("backend", spec.backend))
 
 
 # ------------------------------------------------------------------ selecting rows

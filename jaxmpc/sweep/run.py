@@ -289,7 +289,8 @@ def _metadata(spec: SweepSpec, chunk: int) -> dict:
     return {**store.machine_metadata(), "spec": spec.source, "spec_dir": spec_dir,
             "gains_files": gains_files, "name": spec.name, "gains": describe_gains(spec),
             "seed": spec.seed, "n_variants": spec.n_variants,
-            "controllers": list(spec.controllers), "chunk_size": chunk}
+            "controllers": list(spec.controllers), "chunk_size": chunk,
+            "backend": spec.backend}
 
 
 def _prepare(out: Path, spec: SweepSpec, chunk: int, resume: bool, force: bool,
@@ -301,9 +302,10 @@ def _prepare(out: Path, spec: SweepSpec, chunk: int, resume: bool, force: bool,
         import json
 
         old = json.loads((out / "meta.json").read_text())
-        if old.get("spec") != spec.source or old.get("chunk_size") != chunk:
-            raise ValueError(f"{out}: was written by a different spec or chunk size; "
-                             "use --force to start over")
+        if (old.get("spec") != spec.source or old.get("chunk_size") != chunk
+                or old.get("backend", spec.backend) != spec.backend):
+            raise ValueError(f"{out}: was written by a different spec, chunk size or "
+                             "backend; use --force to start over")
         return
     if force:
         if not (out.is_dir() and not any(out.iterdir())):  # an empty folder holds nothing
