@@ -10,7 +10,8 @@
 # compile cache warm: sweep_105k_warm); sweep_1m (sweeps/gpu_million.toml); cpu_ratio
 # (closed loop vs MuJoCo C on two pinned host cores); kernel (the robot's plant step, XLA
 # against the fused Pallas kernel); loop_pallas (the robot's closed loop on both steps);
-# sweep_105k_pallas (the 105k spec with backend = "pallas", cold cache).
+# sweep_105k_pallas (the 105k spec with backend = "pallas", cold cache; a second run of it
+# finds the cache warm); stages_pallas (the per-stage table with the fused plant step).
 # The MuJoCo wheels come from .whl/ (fetch them with ../shared/tools/gpu-wheels.sh).
 # Targets on one H100: robot >= 2e8 variant-steps/s, pendulum >= 2e9, 105k sweep < 60 s.
 set -uo pipefail
@@ -67,9 +68,10 @@ backend|backend_robot) log "JAX vs MJX (closed loop and plant only)"
   plants=$([ "$step" = backend_robot ] && echo "--plants cable_robot")
   timeout ${CAP[backend]} python3 benchmarks/backend_throughput.py --gpu --batches $B_BACKEND \
     $plants --duration 0.1 --repeats 2 2>&1 | quiet | tee "$OUT/$step.txt" ;;
-stages) log "per-stage costs"
-  timeout ${CAP[stages]} python3 benchmarks/stage_costs.py --batch $B_STAGE --cost 2>&1 | quiet \
-    | tee "$OUT/stage_costs.txt" ;;
+stages|stages_pallas) log "per-stage costs ($step)"
+  timeout ${CAP[stages]} python3 benchmarks/stage_costs.py --batch $B_STAGE --cost \
+    --backend $([ "$step" = stages_pallas ] && echo pallas || echo jax) 2>&1 | quiet \
+    | tee "$OUT/$step.txt" ;;
 sweep_105k) log "sweep $SWEEP, cold cache"
   sweep sweep_105k "$SWEEP" ${CAP[sweep]} ;;
 sweep_105k_warm) log "sweep $SWEEP, warm cache"

@@ -25,11 +25,14 @@ peak bandwidth) next to the measured time: a stage far above its roofline is
 bound by neither (launches, loop overhead, occupancy). XLA counts a loop's body
 once, so the plant's RK4 `lax.scan` counts one of its four stages: the plant
 and loop_step rows add the other three (RK4_STAGES; on a CPU this equals the
-count with the stages unrolled, 3.16e4 flops per variant-step).
+count with the stages unrolled, 3.16e4 flops per variant-step). With `--backend pallas`
+XLA counts only the packing around the fused plant kernel, not the kernel (its own
+traffic is its inputs and outputs, about 0.5 kB per variant-step).
 
 Usage:
   python benchmarks/stage_costs.py                        # batch 2048, float32
   python benchmarks/stage_costs.py --batch 65536          # GPU
+  python benchmarks/stage_costs.py --batch 1000000 --cost --backend pallas   # fused plant
   JAXMPC_SMOKE=1 JAX_PLATFORMS=cpu python benchmarks/stage_costs.py   # smoke test
 """
 
@@ -65,11 +68,11 @@ def _inputs(cfg: ro.LoopConfig, sc: ro.Scenario, seed: int = 1):
     def one(s, dp, v, w):
         st = plant.initial_state(s.plant, s.reference)
         st = st._replace(position=st.position + dp, velocity=v, angular_velocity=w) \
-            if cfg.backend == "jax" else st
+            if cfg.backend != "mjx" else st
         ctrl = ro.build_controller(cfg, s)
         loop = ro.initial_loop_state(cfg, s, plant, ctrl)
         theta, qd = plant.joints(s.plant, st)
-        guess = (st.position + 1e-3, loop.pose[1]) if cfg.backend == "jax" else loop.pose
+        guess = (st.position + 1e-3, loop.pose[1]) if cfg.backend != "mjx" else loop.pose
         ref = ro.joint_reference(cfg, s.model, s.reference)
         target = ro.target_at(cfg, ref, 100)
         u = ro.holding_current(cfg, s.plant, s.reference) * jnp.ones(6, dt)
@@ -167,6 +170,8 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=10 if SMOKE else 100,
                     help="control periods of the reference rollout")
     ap.add_argument("--x64", action="store_true")
+    ap.add_argument("--backend", default="jax",
+                    help="jax, or pallas (the fused plant step, `jaxmpc.plants.cable_pallas`)")
     ap.add_argument("--stages", nargs="*", help="subset of stage names")
     ap.add_argument("--cost", action="store_true",
                     help="XLA's flops and bytes per stage, and the card's roofline time")
@@ -174,12 +179,13 @@ def main() -> None:
     if args.x64:
         jax.config.update("jax_enable_x64", True)
     cfg = ro.LoopConfig(plant="cable_robot", task="position", controller="mpc",
-                        duration=args.steps * 2e-3)
+                        duration=args.steps * 2e-3, backend=args.backend)
     sc = batched_scenario(ro.default_scenario(cfg), args.batch)
     x = _inputs(cfg, sc)
     n = args.batch
     print(device_line())
-    print(f"robot position MPC, batch {n}, {'float64' if args.x64 else 'float32'}, "
+    print(f"robot position MPC ({args.backend}), batch {n}, "
+          f"{'float64' if args.x64 else 'float32'}, "
           f"substeps={ro.default_scenario(cfg).plant.substeps}, fk_iterations={cfg.fk_iterations}, "
           f"{args.inner} evaluations per call, median of {args.repeats}")
     rows = []
@@ -190,7 +196,9 @@ def main() -> None:
         t, first = median_time(_timed(f, args.inner), sc, x, repeats=args.repeats)
         per = t / (n * args.inner)
         cost = _cost(f, sc, x, n) if args.cost else (np.nan, np.nan)
-        if args.cost and name == "plant":  # its RK4 scan body, counted once, runs 4 times
+        # Its RK4 scan body, counted once, runs 4 times; the fused kernel ("pallas") is
+        # not counted at all (XLA sees only the packing around it).
+        if args.cost and name == "plant" and args.backend != "pallas":
             plant_once = cost
             cost = (cost[0] * RK4_STAGES, cost[1] * RK4_STAGES)
         if args.cost and name == "loop_step" and plant_once is not None:
