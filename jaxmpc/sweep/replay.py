@@ -3,10 +3,11 @@
 A results folder's `meta.json` holds the spec's text, its folder, a copy of every
 gains file it read, the chunk size, the dtype (`x64`) and the devices. A replay
 rebuilds the spec from it, finds the job (controller, static group, chunk) that
-computed the row, and runs that job again through `run_job`, the function the sweep
-itself calls: the same `jit(vmap(rollout))` shape (the whole chunk, padded as the
-sweep padded it, sharded the same way), with `traces=True`. The replayed metrics are
-then compared with the stored row bit for bit.
+computed the row, and runs that job again through `dispatch_job`, the function the
+sweep itself calls: the same `jit(vmap(rollout))` shape (the whole chunk, padded as the
+sweep padded it, sharded the same way), with `traces=True` (on an accelerator the sweep
+ran that very program, `runs_traced`). Only the replayed lane leaves the device. The
+replayed metrics are then compared with the stored row bit for bit.
 
 Why the whole chunk: XLA may compile a batch of 1 differently from a batch of C (an
 unbatched rollout, or a vmap of another size, can differ from the sweep in the last
@@ -37,7 +38,7 @@ from jaxmpc import rollout as ro
 from jaxmpc.io.results import MARKER, load_table, machine_metadata
 from jaxmpc.io.toml import parse_toml
 from jaxmpc.sweep.run import (MAX_TRACE_BYTES, METRIC_COLUMNS, Job, compile_runners,
-                              metric_columns, plan, program_of, run_job, trace_bytes,
+                              dispatch_job, metric_columns, plan, program_of, trace_bytes,
                               variant_sharding)
 from jaxmpc.sweep.spec import SweepSpec, loop_config, parse_spec
 
@@ -287,7 +288,8 @@ class Replayer:
                                              traces=True))
 
     def run(self, job: Job) -> tuple[ro.Metrics, ro.LoopConfig]:
-        """`job` through the sweep's function shape, traces on (cached)."""
+        """`job` through the sweep's function shape, traces on (cached): its Metrics as
+        device arrays of the whole padded chunk, and its LoopConfig."""
         key = program_of(job)
         if key not in self._runners:
             self.prepare_jobs([job])
@@ -295,7 +297,10 @@ class Replayer:
         run_key = (job.controller, job.rows.start)
         if self._last[0] != run_key:
             self._last = (None, None)
-            self._last = (run_key, run_job(runner, self.spec, job, self.chunk, variant_sharding()))
+            # Kept on the device: a replay fetches only its own lane (a chunk's traces are
+            # gigabytes on a GPU sweep's chunk sizes).
+            self._last = (run_key, dispatch_job(runner, self.spec, job, self.chunk,
+                                                variant_sharding()))
         return self._last[1], cfg
 
     def variant_of(self, row: int, controller: str, variant: int) -> dict:
@@ -314,7 +319,7 @@ class Replayer:
         job = self.job_of(controller, variant)
         batch, cfg = self.run(job)
         i = variant - job.rows.start
-        lane = jax.tree_util.tree_map(lambda x: np.array(x[i:i + 1]), batch)  # a copy
+        lane = jax.tree_util.tree_map(lambda x: np.array(x[i:i + 1]), batch)  # one lane, a copy
         replayed = {c: plain(v[0]) for c, v in metric_columns(lane, cfg).items()}
         stored = None if row < 0 else {c: plain(df.at[row, c]) for c in METRIC_COLUMNS}
         mismatches = () if stored is None else tuple(
