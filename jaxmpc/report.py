@@ -155,8 +155,8 @@ def report(results: str | Path, out_dir: str | Path | None = None, k: int = 3,
            replays: bool = True, programs: dict | None = None) -> tuple[str, list[Path]]:
     """Summary text, plots (beside the table, or in `out_dir`), the replays of the `k`
     worst rows of each flag (RESULTS/replays/) and RESULTS/report.html; returns the
-    text and every file written. `programs`: traced programs the sweep started
-    compiling (SweepResult.replay_programs), used by the replays."""
+    text and every file written. `programs`: the traced programs the sweep ran
+    (SweepResult.replay_programs), which the replays reuse instead of compiling."""
     df = load(results)
     base = Path(results) if Path(results).is_dir() else Path(results).parent
     gains = gains_used(base)

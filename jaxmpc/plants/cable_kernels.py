@@ -147,7 +147,6 @@ def _rkmk4(p, position, quat, v, w, torque, h, gyroscopic, stages: str = "scan")
     re-fused cheap chains across stages (slower, not faster). `stages`: see
     `integrators.rk4` (the GPU kernel, `cable_pallas`, loops with "fori").
     """
-    dtype = jnp.result_type(position[0])
 
     def f(y):
         c, phi, vv, ww = y
@@ -165,7 +164,8 @@ def _rkmk4(p, position, quat, v, w, torque, h, gyroscopic, stages: str = "scan")
 
 def _semi_implicit_euler(p, position, quat, v, w, torque, h, gyroscopic, stages: str = ""):
     """Symplectic (semi-implicit) Euler: velocities first, then the pose with
-    the new velocities; the orientation by the exact exponential."""
+    the new velocities; the orientation by the exact exponential. (`stages`: unused,
+    one evaluation has no stages; the signature matches `_rkmk4`'s.)"""
     xdd = accelerations(p, position, rotation(quat), v, w, torque, gyroscopic)[0]
     vn = axpy(h, xdd[:3], v)
     wn = axpy(h, xdd[3:], w)

@@ -8,9 +8,10 @@ sees the inputs and outputs only (about 0.5 kB per variant-step).
 
 The kernel runs the very functions of `cable_kernels` (`advance`, with the
 substeps and RK4 stages in loops: one evaluation in the code, as Triton compiled
-eight written-out ones for minutes) on lanes: inside it each scalar of that code is a (BLOCK,) vector
-of variants, loaded from one row of a batch-last array. So the arithmetic is the
-plant's own; the tests check it against the XLA step in float64.
+eight written-out ones for minutes) on lanes: inside it each scalar of that code
+is a (BLOCK,) vector of variants, loaded from one row of a batch-last array. So
+the arithmetic is the plant's own; the tests check it against the XLA step in
+float64.
 
 Use: `step` has the plant contract's signature. Called on one variant it is the
 XLA step; under `vmap` (a sweep's chunk) it runs the kernel, on a GPU through
@@ -33,6 +34,9 @@ BLOCK = 128
 NUM_WARPS = 4
 STATE_FIELDS = (3, 4, 3, 3)
 """Scalars of (position, quat, velocity, omega)."""
+_BOUNDS = tuple(int(b) for b in np.cumsum((0,) + STATE_FIELDS))
+_SLICES = tuple(zip(_BOUNDS[:-1], _BOUNDS[1:]))
+"""Each state field's rows [start, stop) in the kernel's input and output."""
 
 
 def _pow2(n: int) -> int:
@@ -132,8 +136,7 @@ def step_lanes(p, position, quat, velocity, omega, torque, dt: float, substeps: 
         views = [view(o, s, a) for o, s, a in zip(offsets, shapes, per_axis)]
         pk = jax.tree_util.tree_unflatten(p_tree, views)
         rows = [state_ref[k, :] for k in range(n_state)]
-        bounds = np.cumsum((0,) + STATE_FIELDS)
-        s = tuple(tuple(rows[a:b]) for a, b in zip(bounds[:-1], bounds[1:]))
+        s = tuple(tuple(rows[a:b]) for a, b in _SLICES)
         tau = tuple(rows[n_out:n_out + cable_kernels.N])
         s = cable_kernels.advance(pk, s, tau, dt / substeps, substeps, gyroscopic, integrator,
                                   loops=True)
@@ -153,8 +156,7 @@ def step_lanes(p, position, quat, velocity, omega, torque, dt: float, substeps: 
         grid=(lanes // BLOCK,), in_specs=[spec(params.shape[0]), spec(inputs.shape[0])],
         out_specs=spec(_pow2(n_out)), interpret=interpret, **extra)(params, inputs)
     out = out[:n_out, :n].T
-    bounds = np.cumsum((0,) + STATE_FIELDS)
-    return tuple(out[:, a:b] for a, b in zip(bounds[:-1], bounds[1:]))
+    return tuple(out[:, a:b] for a, b in _SLICES)
 
 
 @functools.lru_cache(maxsize=None)

@@ -8,8 +8,8 @@ a sweep of several controllers or groups waits for its slowest compile, not for
 their sum; with the compile cache on, each program is traced once over all runs
 (`jaxmpc.core.cache.exported`). On an accelerator a sweep followed by a report runs
 the replays' traced programs, so the report compiles nothing more (`runs_traced`);
-chunk k+1 is dispatched before chunk k is written. Chunks are sharded over all local devices along
-the variant axis (on a CPU, `jaxmpc.core.devices` splits the cores into several
+chunk k+1 is dispatched before chunk k is written. Chunks are sharded over all local
+devices along the variant axis (on a CPU, `jaxmpc.core.devices` splits the cores into several
 devices). Each chunk is written atomically as its own Parquet file with a
 checksum (`jaxmpc.io.results`); `resume` verifies every finished chunk and
 recomputes a missing or corrupt one, so an interrupted sweep (Ctrl-C, SIGKILL, a
@@ -360,27 +360,33 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, resume: bool = False, for
         sharding = variant_sharding()
         t0 = time.perf_counter()
         traced = replay_programs and runs_traced(spec, chunk)
-        runners = compile_runners(spec, todo, chunk, sharding,
-                                  **({"traces": True} if traced else {}))
+        runners = compile_runners(spec, todo, chunk, sharding, traces=traced)
         compile_s = time.perf_counter() - t0
         done_steps = 0
         bar = tqdm(total=sum(len(j.rows) for j in todo), unit="variant", disable=not progress,
                    desc=spec.name)
+
+        def write(job: Job, dispatched: ro.Metrics) -> int:
+            """Fetches and writes one chunk; returns its variant-steps."""
+            cfg = runners[program_of(job)][1]
+            metrics = collect_job(dispatched, job)
+            store.write_chunk(chunks_dir / job.file,
+                              lambda p: _write_rows(p, spec, job, metrics, cfg))
+            bar.update(len(job.rows))
+            return len(job.rows) * cfg.n_steps
+
         # One chunk ahead: chunk k+1 is dispatched (asynchronously) before chunk k is
         # fetched and written, so the device is not idle while the host writes.
-        running = None
-        for job in [*todo, None]:
-            ahead = None if job is None else (job, dispatch_job(runners[program_of(job)][0],
-                                                                spec, job, chunk, sharding)
-                                              ._replace(traces=None))  # stay on the device
-            if running is not None:
-                done, metrics = running[0], collect_job(running[1], running[0])
-                cfg = runners[program_of(done)][1]
-                store.write_chunk(chunks_dir / done.file, lambda p, job=done, m=metrics, cfg=cfg:
-                                  _write_rows(p, spec, job, m, cfg))
-                done_steps += len(done.rows) * cfg.n_steps
-                bar.update(len(done.rows))
-            running = ahead
+        pending = None
+        for job in todo:
+            runner = runners[program_of(job)][0]
+            launched = (job, dispatch_job(runner, spec, job, chunk, sharding)
+                        ._replace(traces=None))  # a traced program's traces stay on the device
+            if pending is not None:
+                done_steps += write(*pending)
+            pending = launched
+        if pending is not None:
+            done_steps += write(*pending)
         bar.close()
         seconds = time.perf_counter() - t0
         table_path = _assemble(out, spec, chunk)

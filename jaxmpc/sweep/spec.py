@@ -143,10 +143,11 @@ def parse_spec(tree: dict, text: str = "", base_dir: Path | None = None,
     plant = plant_of(tree, source, "sweep")
     values = validate(tree, schema(plant), source)
     sw = values["sweep"]
-    if sw["backend"] == "pallas" and plant not in registry.PALLAS_PLANTS:
+    try:
+        registry.check_backend(plant, sw["backend"])
+    except ValueError as e:
         raise SpecError(source, "sweep.backend", repr(sw["backend"]),
-                        f"'jax' or 'mjx' (the fused 'pallas' step exists for "
-                        f"{registry.PALLAS_PLANTS} only)")
+                        f"a backend of plant {plant!r} ({e})") from None
     vs = variants.parse({"grid": values["grid"], "random": values["random"],
                          "samples": sw["samples"], "seed": sw["seed"]}, plant, source)
     n = registry.get(plant).n_joints
