@@ -11,7 +11,9 @@
 # (closed loop vs MuJoCo C on two pinned host cores); kernel (the robot's plant step, XLA
 # against the fused Pallas kernel); loop_pallas (the robot's closed loop on both steps);
 # sweep_105k_pallas (the 105k spec with backend = "pallas", cold cache; a second run of it
-# finds the cache warm); stages_pallas (the per-stage table with the fused plant step).
+# finds the cache warm); stages_pallas (the per-stage table with the fused plant step);
+# compile_flags (trace / lower / compile of the 105k spec's MPC program, traced, on
+# "pallas", under XLA's default options and three cheaper ones).
 # The MuJoCo wheels come from .whl/ (fetch them with ../shared/tools/gpu-wheels.sh).
 # Targets on one H100: robot >= 2e8 variant-steps/s, pendulum >= 2e9, 105k sweep < 60 s.
 set -uo pipefail
@@ -39,12 +41,12 @@ python3 -c "import jax; print(jax.__version__, jax.devices())" 2>&1 | tee -a "$O
 if [ "$SMOKE" != "0" ]; then
   B_LOOP="16 64"; B_ROBOT="16 64"; B_BACKEND="16"; B_STAGE=64; SWEEP=sweeps/demo_pendulum.toml
   declare -A CAP=([loop]=60 [backend]=60 [stages]=60 [sweep]=60 [warm]=60 [sweep_1m]=60 [cpu]=60
-                  [kernel]=60)
+                  [kernel]=60 [flags]=60)
 else
   B_LOOP="10000 100000 1000000"; B_ROBOT="300000 1000000"; B_BACKEND="16384 131072"
   B_STAGE=1000000; SWEEP=sweeps/hp_mismatch_payload.toml
   declare -A CAP=([loop]=130 [backend]=100 [stages]=90 [sweep]=140 [warm]=70 [sweep_1m]=120 [cpu]=75
-                  [kernel]=150)
+                  [kernel]=150 [flags]=70)
 fi
 
 sweep() {  # name spec cap
@@ -97,6 +99,15 @@ sweep_105k_pallas) log "sweep $SWEEP with backend = pallas, cold cache"
   JAXMPC_CACHE_DIR=/tmp/jaxmpc_cache_pallas sweep sweep_105k_pallas "${SWEEP%.toml}_pallas.toml" \
     ${CAP[sweep]}
   rm -f "${SWEEP%.toml}_pallas.toml" ;;
+compile_flags) log "compile breakdown of the MPC program under XLA options"
+  for opt in default "XLA_FLAGS=--xla_gpu_autotune_level=0" "EFFORT=-1" \
+      "XLA_FLAGS=--xla_gpu_enable_llvm_module_compilation_parallelism=true"; do
+    echo "--- $opt" | tee -a "$OUT/compile_flags.txt"
+    xf=""; ef=""
+    case $opt in XLA_FLAGS=*) xf=${opt#XLA_FLAGS=} ;; EFFORT=*) ef="--effort ${opt#EFFORT=}" ;; esac
+    XLA_FLAGS="$xf" timeout ${CAP[flags]} python3 benchmarks/compile_breakdown.py --only mpc \
+      --backend pallas --traces $ef 2>&1 | quiet | tail -n 8 | tee -a "$OUT/compile_flags.txt"
+  done ;;
 *) echo "unknown step $step" ;;
 esac; done
 echo "total $(( $(date +%s) - t0 )) s" | tee -a "$OUT/summary.txt"
