@@ -10,9 +10,15 @@ median and best rate per count and the largest relative difference of any
 variant's summed squared error from the one-device run (splitting changes how XLA
 vectorises a shorter batch, not the arithmetic of a variant: round-off only).
 
+`--flags` adds XLA:CPU option sets (each a string of options without their leading
+"--", "" = defaults: argparse would read "--x" as its own option); every
+device count runs under each, in the same alternation, so an option that changes the
+arithmetic shows in the last column.
+
 Usage:
   python benchmarks/cpu_devices.py                       # batch 2048, 1 2 4 8 devices
   python benchmarks/cpu_devices.py --batch 8192 --devices 1 4
+  python benchmarks/cpu_devices.py --devices 2 4 --flags "" xla_cpu_use_thunk_runtime=false
   JAXMPC_SMOKE=1 python benchmarks/cpu_devices.py
 """
 
@@ -69,6 +75,7 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=64 if SMOKE else 2048)
     ap.add_argument("--devices", type=int, nargs="*", default=[1, 2, 4, 8])
     ap.add_argument("--periods", type=int, default=10 if SMOKE else 150)
+    ap.add_argument("--flags", nargs="*", default=[""], help="XLA_FLAGS option sets")
     ap.add_argument("--rounds", type=int, default=1 if SMOKE else 3)
     ap.add_argument("--repeats", type=int, default=1 if SMOKE else 3)
     ap.add_argument("--worker", type=int, help=argparse.SUPPRESS)
@@ -77,32 +84,37 @@ def main() -> None:
     if args.worker:
         return worker(args.worker, args.batch, args.periods, args.repeats, args.worker_out)
     counts = [k for k in args.devices if args.batch % k == 0]
+    configs = [(k, f) for f in args.flags for k in counts]
     cores = len(os.sched_getaffinity(0))
     print(f"robot position MPC, batch {args.batch}, {args.periods} periods, float32, {cores} "
           f"cores; one process per device count, {args.rounds} alternating rounds x "
           f"{args.repeats} runs")
-    seconds = {k: [] for k in counts}
+    seconds = {c: [] for c in configs}
     sse, work = {}, 0
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(args.rounds):
-            for k in counts:
-                out = Path(tmp) / f"{k}.json"
+            for i, (k, flags) in enumerate(configs):
+                out = Path(tmp) / f"{i}.json"
+                options = " ".join("--" + o.lstrip("-") for o in flags.split())
+                env = dict(os.environ, XLA_FLAGS=" ".join(
+                    x for x in (os.environ.get("XLA_FLAGS", ""), options) if x))
                 subprocess.run([sys.executable, __file__, "--worker", str(k), "--worker-out",
                                 str(out), "--batch", str(args.batch), "--periods",
                                 str(args.periods), "--repeats", str(args.repeats)], check=True,
-                               stderr=subprocess.DEVNULL)
+                               stderr=subprocess.DEVNULL, env=env)
                 r = json.loads(out.read_text())
-                seconds[k] += r["seconds"]
-                sse[k], work = np.asarray(r["sse"]), r["work"]
-    one = sse[counts[0]]
-    ref = work / np.median(seconds[counts[0]])
+                seconds[k, flags] += r["seconds"]
+                sse[k, flags], work = np.asarray(r["sse"]), r["work"]
+    one = sse[configs[0]]
+    ref = work / np.median(seconds[configs[0]])
     print()
     print(f"{'devices':>7} {'median v-steps/s':>17} {'best v-steps/s':>15} {'vs first':>9} "
-          f"{'max rel. diff':>14}")
-    for k in counts:
-        med, best = work / np.median(seconds[k]), work / np.min(seconds[k])
-        diff = float(np.max(np.abs(sse[k] - one) / np.maximum(np.abs(one), 1e-30)))
-        print(f"{k:>7} {med:>17.3e} {best:>15.3e} {med / ref:>9.2f} {diff:>14.1e}")
+          f"{'max rel. diff':>14}  XLA flags")
+    for k, flags in configs:
+        med, best = work / np.median(seconds[k, flags]), work / np.min(seconds[k, flags])
+        diff = float(np.max(np.abs(sse[k, flags] - one) / np.maximum(np.abs(one), 1e-30)))
+        print(f"{k:>7} {med:>17.3e} {best:>15.3e} {med / ref:>9.2f} {diff:>14.1e}  "
+              f"{flags or '(defaults)'}")
 
 
 if __name__ == "__main__":
