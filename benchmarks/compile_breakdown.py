@@ -34,9 +34,10 @@ from jaxmpc.sweep.spec import base_scenario, loop_config  # noqa: E402
 ROOT = Path(__file__).parents[1]
 
 
-def timed(f):
+def timed(f, *args):
+    """(f(*args), seconds)."""
     t = time.perf_counter()
-    out = f()
+    out = f(*args)
     return out, time.perf_counter() - t
 
 
@@ -46,19 +47,17 @@ def breakdown(spec, chunk: int, traces: bool, only: str | None = None) -> list[d
         if only is None or job.controller == only:
             first.setdefault(sweep_run.program_of(job), job)
     rows = []
-    for program, job in first.items():
+    for job in first.values():
         cfg = loop_config(spec, job.controller, job.static, traces=traces)
         values = sweep_run.chunk_values(spec, job.padded(chunk))
         base = base_scenario(spec, cfg)
         runner = sweep_run.make_chunk_runner(spec, cfg, base)
-        traced, t_trace = timed(lambda: runner.trace(values))
+        traced, t_trace = timed(runner.trace, values)
         lowered, t_lower = timed(traced.lower)
         compiled, t_compile = timed(lowered.compile)
-        jax.block_until_ready(compiled(values))
-        runs = []
-        for _ in range(3):
-            _, t = timed(lambda: jax.block_until_ready(compiled(values)))
-            runs.append(t)
+        run = lambda v, f=compiled: jax.block_until_ready(f(v))  # noqa: E731
+        run(values)
+        runs = [timed(run, values)[1] for _ in range(3)]
         rows.append(dict(program=f"{job.controller} {dict(job.static) or ''}".strip(),
                          trace=t_trace, lower=t_lower, compile=t_compile,
                          run=float(np.median(runs)), steps=chunk * cfg.n_steps))

@@ -21,6 +21,9 @@ METRICS = ("rms_error", "max_error", "overshoot", "settling_time", "rms_current"
            "min_tension")
 
 
+MAX_TICKS = 16
+
+
 def grid_axes(df) -> list[str]:
     """The numeric axes of a results table that vary (heatmap coordinates)."""
     skip = {"variant", "controller", *METRIC_COLUMNS}
@@ -31,22 +34,25 @@ def grid_axes(df) -> list[str]:
             and is_numeric_dtype(df[c])]
 
 
-def grid_plot(df, x: str, y: str, value, title: str, path: Path, cmap: str) -> None:
-    """A heatmap of value(group) over the (x, y) grid of `df`, saved to `path`."""
+def grid_plot(values, xs, ys, x: str, y: str, title: str, path: Path, cmap: str) -> None:
+    """A heatmap of `values` (a Series indexed by (x value, y value); a missing cell
+    is blank) over the grid xs x ys, saved to `path`."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    xs, ys = np.sort(df[x].unique()), np.sort(df[y].unique())
     Z = np.full((len(ys), len(xs)), np.nan)
-    for (xv, yv), g in df.groupby([x, y]):
-        Z[np.searchsorted(ys, yv), np.searchsorted(xs, xv)] = value(g)
+    if len(values):
+        cx, cy = (np.asarray(values.index.get_level_values(i)) for i in (0, 1))
+        Z[np.searchsorted(ys, cy), np.searchsorted(xs, cx)] = values.to_numpy()
     fig, ax = plt.subplots(figsize=(6, 4.2))
     im = ax.imshow(Z, origin="lower", aspect="auto", cmap=cmap,
                    extent=(-0.5, len(xs) - 0.5, -0.5, len(ys) - 0.5))
-    ax.set_xticks(range(len(xs)), [f"{v:g}" for v in xs], rotation=45)
-    ax.set_yticks(range(len(ys)), [f"{v:g}" for v in ys])
+    # At most MAX_TICKS labels per axis: matplotlib's time goes into tick objects.
+    for set_ticks, vs, kw in ((ax.set_xticks, xs, {"rotation": 45}), (ax.set_yticks, ys, {})):
+        at = range(0, len(vs), -(-len(vs) // MAX_TICKS))
+        set_ticks(at, [f"{vs[i]:g}" for i in at], **kw)
     ax.set_xlabel(x)
     ax.set_ylabel(y)
     ax.set_title(title)
@@ -73,18 +79,17 @@ def plots(df, out_dir: str | Path, gains: str = "") -> list[Path]:
     mpc = df[df["controller"] == "mpc"]
     if "Hp" in axes and len(mpc):
         others = [a for a in axes if a != "Hp" and df[a].nunique() <= 40] or []
+        ok = mpc[(mpc["status"] == "ok").to_numpy()]  # flagged variants never enter a mean
+        xs = np.sort(mpc["Hp"].unique())
         for other in others:
-            def mean_ok(g):
-                ok = g[g["status"] == "ok"]  # flagged variants never enter a mean
-                return np.log10(ok["rms_error"].mean()) if len(ok) else np.nan
-
+            ys, cells = np.sort(mpc[other].unique()), ["Hp", other]
             p = out / f"heatmap_{other}.png"
-            grid_plot(mpc, "Hp", other, mean_ok, "MPC: log10 mean RMS error (flagged excluded)",
-                       p, "viridis")
+            grid_plot(np.log10(ok.groupby(cells)["rms_error"].mean()), xs, ys, "Hp", other,
+                      "MPC: log10 mean RMS error (flagged excluded)", p, "viridis")
             written.append(p)
             p = out / f"stability_{other}.png"
-            grid_plot(mpc, "Hp", other, lambda g: g["diverged"].mean(),
-                       "MPC: fraction diverged", p, "magma")
+            grid_plot(mpc.groupby(cells)["diverged"].mean(), xs, ys, "Hp", other,
+                      "MPC: fraction diverged", p, "magma")
             written.append(p)
     if "payload.mass" in df.columns:
         fig, ax = plt.subplots(figsize=(6, 4))
