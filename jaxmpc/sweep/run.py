@@ -186,27 +186,34 @@ def program_of(job: Job) -> tuple:
 def compile_runners(spec: SweepSpec, jobs: list[Job], chunk: int, sharding=None,
                     workers: int | None = None, **changes) -> dict:
     """{program_of(job): (compiled runner, LoopConfig)} for every program `jobs` need,
-    each lowered on its first job's chunk and compiled ahead of time, `workers` at
-    once (default: one per program, at most the usable cores), in threads (XLA
-    compiles without the GIL). `changes` go to every LoopConfig (`traces=True`)."""
+    each lowered on its first job's chunk and compiled ahead of time. Tracing holds
+    the GIL, so the programs are traced one after the other in the calling thread,
+    the MPC's first (the longest compile); each is compiled in a pool thread
+    (`workers` at once, default one per program, at most the usable cores) as soon as
+    it is traced, while the next is traced (XLA compiles without the GIL). `changes`
+    go to every LoopConfig (`traces=True`)."""
     first: dict = {}
     for job in jobs:
         first.setdefault(program_of(job), job)
 
-    def build(job: Job):
+    def lowered(job: Job):
         cfg = loop_config(spec, job.controller, job.static, **changes)
         values = chunk_values(spec, job.padded(chunk), sharding)
         base = base_scenario(spec, cfg)
         runner = exported(make_chunk_runner(spec, cfg, base), (values,),
                           program_key(spec, cfg, base))
-        return runner.lower(values).compile(), cfg
+        return runner.lower(values), cfg
 
     if not first:
         return {}
     workers = workers or max(1, min(len(first), usable_cores()))
     with ThreadPoolExecutor(workers) as pool:
-        built = list(pool.map(build, first.values()))
-    return dict(zip(first, built))
+        pending = {}
+        for program, job in sorted(first.items(), key=lambda kv: kv[1].controller != "mpc"):
+            low, cfg = lowered(job)
+            pending[program] = (pool.submit(low.compile), cfg)
+        return {program: (pending[program][0].result(), pending[program][1])
+                for program in first}
 
 
 MAX_TRACE_BYTES = 4 << 30
