@@ -124,6 +124,29 @@ def test_rows_equal_unbatched_rollouts(tmp_path):
             assert row["status"] == cols["status"][0]
 
 
+def test_programs_are_traced_in_the_calling_thread_mpc_first(tmp_path, monkeypatch):
+    """compile_runners traces one program at a time in the calling thread, the MPC's
+    first even when the spec lists it last (tracing holds the GIL; the compiles run in
+    the pool), and returns them in the jobs' order."""
+    import threading
+
+    from jaxmpc.sweep import run as sweep_run
+
+    spec = sweep.load_spec(_write(tmp_path, _replace('["mpc", "pid"]', '["pid", "mpc"]')))
+    traced, real = [], sweep_run.exported
+
+    def recording(fn, args, key):
+        traced.append(("mpc" if "controller='mpc'" in key else "pid", threading.get_ident()))
+        return real(fn, args, key)
+
+    monkeypatch.setattr(sweep_run, "exported", recording)
+    chunk = sweep_run.chunk_size(spec)
+    runners = sweep_run.compile_runners(spec, list(sweep_run.plan(spec, chunk)), chunk)
+    assert [c for c, _ in traced] == ["mpc", "pid"]
+    assert {t for _, t in traced} == {threading.get_ident()}
+    assert [program[0] for program in runners] == ["pid", "mpc"]
+
+
 def test_existing_output_needs_force(tmp_path):
     spec = sweep.load_spec(_write(tmp_path))
     out = tmp_path / "out"
