@@ -1,0 +1,67 @@
+"""The README's tuning table and its PID-against-MPC ratios are the shipped files' numbers.
+
+Each "after" cell of the table in README's "A fair comparison" section (loss, rho, min
+tension) must equal what the shipped gains file records, to the digits printed; the
+ratios the text states (the robot PID's edge over the MPC) must follow from those files.
+No rollout is run: the files' own numbers are checked against a re-evaluation by
+`tests/test_search.py::test_shipped_gains_satisfy_constraints`.
+"""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).parents[1]
+README = (ROOT / "README.md").read_text()
+PAPER = ROOT / "sweeps" / "paper"
+
+ROWS = {  # README row label -> shipped file
+    "pendulum velocity, PID": "tuned_pid_pendulum_velocity.toml",
+    "pendulum velocity, MPC": "tuned_mpc_pendulum_velocity.toml",
+    "robot position, PID": "tuned_pid_robot_position.toml",
+    "robot position, MPC": "tuned_mpc_robot_position.toml",
+    "robot velocity, PID": "tuned_pid_robot_velocity.toml",
+    "robot velocity, MPC": "tuned_mpc_robot_velocity.toml",
+}
+
+
+def _meta(name: str) -> dict:
+    return tomllib.loads((PAPER / name).read_text())["metadata"]
+
+
+def _after_cell(label: str) -> list[str]:
+    """The numbers of the row's "after" cell: loss, rho[, min tension]."""
+    row = re.search(rf"^\| {re.escape(label)} \| [^|]* \| ([^|]*) \|", README, re.M)
+    assert row, f"README has no tuning-table row {label!r}"
+    return re.findall(r"[0-9][0-9.e-]*", row.group(1))
+
+
+def _agrees(printed: str, value: float) -> bool:
+    """`value` rounds to `printed` (its last printed digit)."""
+    decimals = len(printed.split(".")[1]) if "." in printed else 0
+    return abs(value - float(printed)) <= 0.5 * 10.0 ** -decimals * (1 + 1e-9)
+
+
+@pytest.mark.parametrize("label", ROWS)
+def test_readme_tuning_table_is_the_shipped_files(label):
+    meta = _meta(ROWS[label])
+    cell = _after_cell(label)
+    assert _agrees(cell[0], meta["criterion"]["loss"]), (label, cell[0])
+    assert _agrees(cell[1], meta["constraints"]["rho"]), (label, cell[1])
+    if meta["plant"] == "cable_robot":
+        assert _agrees(cell[2], meta["constraints"]["min_tension"]), (label, cell[2])
+
+
+def test_readme_pid_edges_on_the_robot_follow_from_the_files():
+    """'the PID wins both tasks, by 7.2x in position and by 6.8 % in velocity'."""
+    loss = {k: _meta(v)["criterion"]["loss"] for k, v in ROWS.items()}
+    position = loss["robot position, MPC"] / loss["robot position, PID"]
+    velocity = 100 * (loss["robot velocity, MPC"] / loss["robot velocity, PID"] - 1)
+    stated = re.search(r"the PID wins both tasks, by ([0-9.]+)x in position and by ([0-9.]+) % "
+                       r"in velocity", README.replace("\n", " "))
+    assert stated, "README no longer states the robot PID's edges"
+    assert _agrees(stated.group(1), position) and _agrees(stated.group(2), velocity)
