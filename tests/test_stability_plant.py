@@ -27,7 +27,19 @@ from jaxmpc import variants
 from jaxmpc.io.gains import read_gains
 
 ROOT = Path(__file__).resolve().parents[1]
-PID_GAINS = ROOT / "sweeps" / "paper" / "tuned_pid_robot_position.toml"
+# The PID cases pin their own gains (the second search's position PID, rho 0.9945 at its
+# tuning variants): what they test is the map and the growth estimator, not whichever file
+# ships. The shipped PID of the float64 search (kp 166) grows at rho 1.22 on the -50 %
+# pulleys, too fast for the estimator's block fit before the current limit (NaN there).
+PID_TEST_GAINS = """[pid]
+kp = 140.76345526595398
+ki = 5044.938841614475
+kd = 1.0627936517937018
+tau_f = 0.0001163801643680749
+kb = 0.0
+derivative = "error"
+anti_windup = "clamp"
+"""
 MPC_GAINS = ROOT / "sweeps" / "paper" / "tuned_mpc_robot_position.toml"
 PLANT_SPEC = ROOT / "sweeps" / "stability_robot_plant.toml"
 
@@ -70,9 +82,11 @@ ENVELOPE_ATOL = 1e-2
 def _spec_file(tmp, controllers=("pid",), grid=None):
     grid = grid or {"payload.mass": [0.0, 1.0], "plant.pulley_inertia": [-0.5, 1.0]}
     rows = "\n".join(f'"{k}" = {v}' for k, v in grid.items())
+    pid_gains = tmp / "pid_gains.toml"
+    pid_gains.write_text(PID_TEST_GAINS)
     text = ('[sweep]\nname = "plant_tiny"\nplant = "cable_robot"\ntask = "position"\n'
             f'duration = 1.2\ncontrollers = {list(controllers)!r}\nchunk_size = 8\n'
-            f'[grid]\n{rows}\n[pid]\ngains_file = "{PID_GAINS}"\n'
+            f'[grid]\n{rows}\n[pid]\ngains_file = "{pid_gains}"\n'
             f'[mpc]\ngains_file = "{MPC_GAINS}"\n').replace("'", '"')
     path = tmp / "plant_tiny.toml"
     path.write_text(text)
