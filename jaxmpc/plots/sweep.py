@@ -51,7 +51,7 @@ def grid_plot(values, xs, ys, x: str, y: str, title: str, path: Path, cmap: str)
                    extent=(-0.5, len(xs) - 0.5, -0.5, len(ys) - 0.5))
     # At most MAX_TICKS labels per axis: matplotlib's time goes into tick objects.
     for set_ticks, vs, kw in ((ax.set_xticks, xs, {"rotation": 45}), (ax.set_yticks, ys, {})):
-        at = range(0, len(vs), -(-len(vs) // MAX_TICKS))
+        at = range(0, len(vs), max(1, -(-len(vs) // MAX_TICKS)))
         set_ticks(at, [f"{vs[i]:g}" for i in at], **kw)
     ax.set_xlabel(x)
     ax.set_ylabel(y)
