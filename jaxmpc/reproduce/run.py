@@ -112,6 +112,8 @@ def add_reproduce_arguments(parser: argparse.ArgumentParser) -> argparse.Argumen
                              "'grid' = always grid search")
     parser.add_argument("--timing-calls", type=int, default=None,
                         help="calls per Table I timing (default 3000; quick 100)")
+    parser.add_argument("--x64", action="store_true",
+                        help="run in float64, the tuning criterion's precision (default float32)")
     return parser
 
 
@@ -120,6 +122,9 @@ def main_reproduce(args: argparse.Namespace) -> int:
     cmd = "jaxmpc reproduce" + (" --quick" if args.quick else "") + f" --out {args.out}"
     if args.gains != "auto":
         cmd += f" --gains {args.gains}"
+    if args.x64:
+        jax.config.update("jax_enable_x64", True)
+        cmd += " --x64"
     reproduce(args.out, quick=args.quick, specs_dir=args.specs, gains=args.gains,
               timing_calls=args.timing_calls, command=cmd)
     return 0
