@@ -29,7 +29,6 @@ from _bench import SMOKE, device_line  # noqa: E402
 
 from jaxmpc import sweep  # noqa: E402
 from jaxmpc.sweep import run as sweep_run  # noqa: E402
-from jaxmpc.sweep.spec import base_scenario, loop_config  # noqa: E402
 
 ROOT = Path(__file__).parents[1]
 
@@ -42,16 +41,10 @@ def timed(f, *args):
 
 
 def breakdown(spec, chunk: int, traces: bool, only: str | None = None) -> list[dict]:
-    first: dict = {}
-    for job in sweep_run.plan(spec, chunk):
-        if only is None or job.controller == only:
-            first.setdefault(sweep_run.program_of(job), job)
+    jobs = [j for j in sweep_run.plan(spec, chunk) if only is None or j.controller == only]
     rows = []
-    for job in first.values():
-        cfg = loop_config(spec, job.controller, job.static, traces=traces)
-        values = sweep_run.chunk_values(spec, job.padded(chunk))
-        base = base_scenario(spec, cfg)
-        runner = sweep_run.make_chunk_runner(spec, cfg, base)
+    for job in sweep_run.first_jobs(jobs).values():
+        runner, values, cfg, _ = sweep_run.job_program(spec, job, chunk, traces=traces)
         traced, t_trace = timed(runner.trace, values)
         lowered, t_lower = timed(traced.lower)
         compiled, t_compile = timed(lowered.compile)

@@ -57,7 +57,7 @@ def test_readme_tuning_table_is_the_shipped_files(label):
 
 
 def test_readme_pid_edges_on_the_robot_follow_from_the_files():
-    """'the PID wins both tasks, by 7.2x in position and by 6.8 % in velocity'."""
+    """'the PID wins both tasks, by 7.2x in position and by 7.1 % in velocity'."""
     loss = {k: _meta(v)["criterion"]["loss"] for k, v in ROWS.items()}
     position = loss["robot position, MPC"] / loss["robot position, PID"]
     velocity = 100 * (loss["robot velocity, MPC"] / loss["robot velocity, PID"] - 1)

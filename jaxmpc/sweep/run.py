@@ -183,6 +183,23 @@ def program_of(job: Job) -> tuple:
     return (job.controller, tuple(job.static.items()))
 
 
+def first_jobs(jobs) -> dict:
+    """{program_of(job): the first job of `jobs` that runs it}, in the jobs' order."""
+    first: dict = {}
+    for job in jobs:
+        first.setdefault(program_of(job), job)
+    return first
+
+
+def job_program(spec: SweepSpec, job: Job, chunk: int, sharding=None, **changes) -> tuple:
+    """(jitted chunk runner, example chunk values, LoopConfig, program_key) of the program
+    `job` runs, its chunk padded to `chunk`; `changes` go to the LoopConfig."""
+    cfg = loop_config(spec, job.controller, job.static, **changes)
+    values = chunk_values(spec, job.padded(chunk), sharding)
+    base = base_scenario(spec, cfg)
+    return make_chunk_runner(spec, cfg, base), values, cfg, program_key(spec, cfg, base)
+
+
 def compile_runners(spec: SweepSpec, jobs: list[Job], chunk: int, sharding=None,
                     workers: int | None = None, **changes) -> dict:
     """{program_of(job): (compiled runner, LoopConfig)} for every program `jobs` need,
@@ -192,17 +209,11 @@ def compile_runners(spec: SweepSpec, jobs: list[Job], chunk: int, sharding=None,
     (`workers` at once, default one per program, at most the usable cores) as soon as
     it is traced, while the next is traced (XLA compiles without the GIL). `changes`
     go to every LoopConfig (`traces=True`)."""
-    first: dict = {}
-    for job in jobs:
-        first.setdefault(program_of(job), job)
+    first = first_jobs(jobs)
 
     def lowered(job: Job):
-        cfg = loop_config(spec, job.controller, job.static, **changes)
-        values = chunk_values(spec, job.padded(chunk), sharding)
-        base = base_scenario(spec, cfg)
-        runner = exported(make_chunk_runner(spec, cfg, base), (values,),
-                          program_key(spec, cfg, base))
-        return runner.lower(values), cfg
+        fn, values, cfg, key = job_program(spec, job, chunk, sharding, **changes)
+        return exported(fn, (values,), key).lower(values), cfg
 
     if not first:
         return {}
@@ -445,5 +456,5 @@ def _assemble(out: Path, spec: SweepSpec, chunk: int) -> Path | None:
 
 __all__ = ["Job", "MAX_TRACE_BYTES", "METRIC_COLUMNS", "STATUSES", "SweepResult", "check_size",
            "chunk_size", "chunk_values", "collect_job", "compile_runners", "dispatch_job",
-           "make_chunk_runner", "metric_columns", "plan", "program_of", "projected_size",
-           "run_job", "run_sweep", "runs_traced", "trace_bytes", "variant_sharding"]
+           "first_jobs", "job_program", "make_chunk_runner", "metric_columns", "plan",
+           "program_of", "projected_size", "run_job", "run_sweep", "runs_traced", "trace_bytes", "variant_sharding"]
