@@ -398,7 +398,12 @@ def run_problem(name, full, batch, seed, methods, referee=True):
         rows.append(row)
         print(f"  {m}: {row['loss']:.6g} ({row['evaluations']} evaluations, {wall:.1f} s + "
               f"{comp:.1f} s compile)", flush=True)
-    if referee:
+    dtype = str(problem.batch.model.mass.dtype)
+    if referee and dtype == "float64":
+        # A float64 criterion (the robot specs): the re-check above is the referee.
+        for row in rows:
+            row["loss64"], row["feasible64"] = row["loss"], row["feasible"]
+    elif referee:
         # The referee: every method's best point re-checked in float64 (same variants,
         # window and constraints). In float32, rounding differences between compiled
         # shapes flip encoder counts and move the loss by ~1-2 % (measured on the
@@ -421,14 +426,14 @@ def run_problem(name, full, batch, seed, methods, referee=True):
             print(f"  float64 re-check {row['method']}: {ch.objective:.6g} "
                   f"(feasible {ch.feasible})", flush=True)
     return dict(problem=name, spec=spec_path, duration=problem.cfg.duration, variants=N,
-                groups=len(groups), budget=budget.describe(), rows=rows)
+                groups=len(groups), dtype=dtype, budget=budget.describe(), rows=rows)
 
 
 def format_table(out: dict) -> str:
     lines = [f"{out['problem']} ({out['spec']}, window {out['duration']} s, {out['variants']} "
              f"variants, {out['groups']} groups)",
-             "| method | loss, float64 re-check | loss, float32 re-check | loss seen by the "
-             "method | feasible | settled | evaluations | wall [s] | wall+compile [s] | group | "
+             f"| method | loss, float64 re-check | loss, {out.get('dtype', 'float32')} re-check "
+             "| loss seen by the method | feasible | settled | evaluations | wall [s] | wall+compile [s] | group | "
              "at range edge |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     ref = all("loss64" in r for r in out["rows"])
@@ -453,9 +458,8 @@ def format_table(out: dict) -> str:
             for r in out["rows"][1:] if r.get("search_loss") not in (None, float("inf"))
             and math.isfinite(r["loss"])]
     if gaps:
-        lines.append(f"re-check vs seen loss: up to {100 * max(gaps):.2g} % apart (float32 "
-                     f"rounding through the quantised encoders: differences below this are "
-                     f"noise)")
+        lines.append(f"re-check vs seen loss: up to {100 * max(gaps):.2g} % apart (rounding "
+                     f"through the quantised encoders: differences below this are noise)")
     return "\n".join(lines)
 
 
