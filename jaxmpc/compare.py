@@ -6,11 +6,13 @@ controller family (PID, MPC), the front of tracking error (RMS error over
 joints and steps) against smoothness (RMS du: the RMS over joints of each
 joint's RMS current increment), and states which family dominates where.
 
-Method (equal effort for both families: the same static-group count and
-Sobol candidates per group, criterion, constraints, variants, window, start
-state and instant of comparison):
+Method (equal effort for both families: the same number of Sobol candidates,
+criterion, constraints, variants, window, start state and instant of
+comparison):
 
-  1. Screening. Per family and static group, `n_screen` scrambled Sobol points
+  1. Screening. Per family, `n_screen` scrambled Sobol points split equally over
+     its static groups (a group whose only parameter is an integer H_p keeps its
+     distinct values, so it may screen fewer)
      (`jaxmpc.search.sobol`, the ranges of the spec, gains shared by the joints)
      run on every variant (the nominal ones and the distribution's, in one
      batch) in ONE compiled call: jit(vmap over candidates of vmap over variants
@@ -69,7 +71,7 @@ Spec (TOML; validated completely before anything compiles):
     [mpc.static]
     reference = ["linear", "preview"]
     [budget]
-    n_screen = 256                  # Sobol candidates per static group (both families)
+    n_screen = 512                  # Sobol candidates per family, split over its groups
     seed = 0
     [constraints]
     rho_margin = 0.005
@@ -310,6 +312,11 @@ class Screen:
     groups: list = field(default_factory=list)
 
 
+def per_group(spec: CompareSpec, family: str) -> int:
+    """Sobol candidates per static group of `family`: its share of n_screen."""
+    return max(2, math.ceil(spec.n_screen / max(1, len(spec.families[family]["groups"]))))
+
+
 def screen_family(spec: CompareSpec, family: str, batch, verbose=True) -> Screen:
     fam = spec.families[family]
     cfg0 = base_cfg(spec, family)
@@ -323,7 +330,9 @@ def screen_family(spec: CompareSpec, family: str, batch, verbose=True) -> Screen
     for gi, group in enumerate(prob.all_groups()):
         cfg = prob.group_cfg(group)
         names = S.active_params(prob, group)
-        cands = S.sobol(prob.space, names, spec.n_screen, spec.seed + gi, S.hp_is_integer(cfg))
+        n = per_group(spec, family)
+        cands = S.sobol(prob.space, names, n, spec.seed + gi, S.hp_is_integer(cfg))
+        cands = {k: v[:n] for k, v in cands.items()}  # sobol rounds up to a power of 2
         if S.hp_is_integer(cfg):
             cands = S.dedupe(cands)
         params = S.as_arrays(cands, dtype)
@@ -494,7 +503,7 @@ def run(spec_path, out_dir=None, *, force: bool = False, verbose: bool = True) -
         cfgs[fam] = base_cfg(spec, fam)
         if verbose:
             print(f"compare {fam}: {len(spec.families[fam]['groups']) or 1} groups x "
-                  f"{spec.n_screen} candidates on {len(rows_v)} variants "
+                  f"{per_group(spec, fam)} candidates on {len(rows_v)} variants "
                   f"({n_nom} nominal)", flush=True)
         screens[fam] = screen_family(spec, fam, batch, verbose)
     kinds = ["nominal"] + (["cvar"] if spec.distribution is not None else [])

@@ -67,6 +67,17 @@ def test_compare_cli_writes_fronts_and_table(tmp_path, capsys):
     assert cli.main(["compare", str(spec), "--out", str(out)]) == 2
 
 
+def test_compare_splits_n_screen_over_each_familys_groups(tmp_path):
+    """Equal effort: both families screen n_screen candidates, however many static
+    groups each has (here 2 PID groups of 4 against 1 MPC group of 8)."""
+    spec = tmp_path / "split.toml"
+    spec.write_text(TINY.replace("[mpc]\n", "[pid.static]\nanti_windup = ['clamp', 'none']\n[mpc]\n"))
+    out = tmp_path / "out"
+    assert cli.main(["compare", str(spec), "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["candidates"] == {"pid": 8, "mpc": 8}
+
+
 @pytest.mark.parametrize("edit, message", [
     (("du_weights = [0.0, 10.0, 1000.0]", "du_weights = [-1.0]"), "compare.du_weights"),
     (("[pid]\n", "[pid]\nkq = [1.0, 2.0]\n"), "pid.kq"),
