@@ -100,3 +100,58 @@ def test_without_the_compile_cache_nothing_is_stored(chunk):
         assert cache.exported(runner, (values,), R.program_key(spec, cfg)) is runner
     finally:
         jax.config.update("jax_enable_compilation_cache", before)
+
+
+def test_the_stability_maps_programs_are_traced_once(tmp_path, monkeypatch):
+    """`jaxmpc stability` keeps its linearisation programs traced like a sweep's chunks:
+    a second map loads them (no trace) and gives the same rows."""
+    from jaxmpc import stability as st
+
+    monkeypatch.setattr(cache, "_export_folder", lambda: tmp_path / "exports")
+    spec = sweep.parse_spec({"sweep": dict(name="pend_stability", plant="pendulum",
+                                           task="velocity", duration=1.0, controllers=["mpc"]),
+                             "grid": {"Hp": [1.0, 4.0]}})
+    first = st.stability_map(spec)[0]
+    assert len(_programs(tmp_path)) == 1
+
+    def no_tracing(*a, **k):
+        raise AssertionError("traced again")
+
+    monkeypatch.setattr(jax.export, "export", no_tracing)
+    again = st.stability_map(spec)[0]
+    np.testing.assert_array_equal(first["rho"].to_numpy(), again["rho"].to_numpy())
+
+
+def test_the_tuners_screening_and_check_programs_are_traced_once(tmp_path, monkeypatch):
+    """`jaxmpc tune`'s screening, Jacobian (rho) and check programs go through the same
+    cache: a new process (here: the in-process executables dropped) does not trace them
+    again and gets the same numbers."""
+    from jaxmpc import rollout as ro
+    from jaxmpc import tuning
+    from jaxmpc.tuning import screening
+    from jaxmpc.tuning import search as S
+
+    monkeypatch.setattr(cache, "_export_folder", lambda: tmp_path / "exports")
+    monkeypatch.setattr(screening, "_COMPILED", {})
+    cfg = ro.LoopConfig(plant="pendulum", task="velocity", controller="pid", duration=0.2)
+    batch, _ = tuning.make_variants(cfg, payloads=[0.0, 0.05])
+    prob = S.Problem(cfg, batch, {"kp": S.Range(0.1, 300.0), "ki": S.Range(1.0, 1e5)},
+                     ({"anti_windup": "clamp"},), fixed={"kd": 0.0, "tau_f": 0.0})
+    group = prob.groups[0]
+    cands = S.sobol(prob.space, ("kp", "ki"), 4, seed=3)
+
+    def run():
+        res = S.screen(prob, group, cands, rho=True)
+        ch = S.check(prob, group, {"kp": 1.0, "ki": 10.0})
+        return res.objective, res.rho, ch.objective, ch.rho
+
+    first = run()
+    assert len(_programs(tmp_path)) == 4  # screen, jacobian, check, in-graph rho
+
+    def no_tracing(*a, **k):
+        raise AssertionError("traced again")
+
+    monkeypatch.setattr(jax.export, "export", no_tracing)
+    monkeypatch.setattr(screening, "_COMPILED", {})
+    for a, b in zip(first, run()):
+        np.testing.assert_array_equal(a, b)

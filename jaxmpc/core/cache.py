@@ -115,9 +115,10 @@ def _serializable() -> bool:
     except ImportError:
         return False
     from jaxmpc import rollout
+    from jaxmpc.stability.linear import Linearisation
 
     with _REGISTER:
-        for cls in (rollout.Metrics, rollout.Traces):
+        for cls in (rollout.Metrics, rollout.Traces, Linearisation):
             if cls not in _SERIALIZED_TYPES:
                 jax.export.register_namedtuple_serialization(
                     cls, serialized_name=f"{cls.__module__}.{cls.__qualname__}")
@@ -144,8 +145,9 @@ def exported(fn, args: tuple, key: str, folder: str | os.PathLike | None = None)
         programs are kept (default: `exports/` in the compile cache folder; none
         when the compile cache is off).
     Returns:
-      `jax.jit(exported.call)` from the stored artifact, or `fn` itself when the cache
-      is off or jax.export cannot serialise here. Both compute the same program: the
+      a jitted function of `args` that calls the stored artifact (exported on the
+      arguments' leaves, so their pytree types need no serialisation), or `fn`
+      itself when the cache is off or jax.export cannot serialise here. Both compute the same program: the
       tests check replayed rows against stored ones bit for bit.
     """
     import hashlib
@@ -159,13 +161,17 @@ def exported(fn, args: tuple, key: str, folder: str | os.PathLike | None = None)
                   jax.config.jax_enable_x64, [(str(d), d.device_kind) for d in jax.devices()],
                   key, _arguments_key(args)))
     path = folder / f"{hashlib.sha256(ident.encode()).hexdigest()}.jaxexport"
+    # The program takes the arguments' leaves: their pytree types (Scenario, the plant
+    # parameters) need no serialisation (the key holds the tree structure).
+    leaves, tree = jax.tree_util.tree_flatten(args)
     try:
         program = jax.export.deserialize(bytearray(path.read_bytes()))
     except Exception:  # noqa: BLE001 - missing, truncated or from another jax: trace anew
         # The fused plant kernel (backend "pallas") is a Triton custom call, compiled for
         # this card's architecture: the key names the card.
-        program = jax.export.export(fn, disabled_checks=[
-            jax.export.DisabledSafetyCheck.custom_call(t) for t in TRITON_TARGETS])(*args)
+        flat = jax.jit(lambda *xs: fn(*jax.tree_util.tree_unflatten(tree, xs)))
+        program = jax.export.export(flat, disabled_checks=[
+            jax.export.DisabledSafetyCheck.custom_call(t) for t in TRITON_TARGETS])(*leaves)
         try:
             folder.mkdir(parents=True, exist_ok=True)
             tmp = path.with_suffix(f".{os.getpid()}.tmp")
@@ -173,4 +179,4 @@ def exported(fn, args: tuple, key: str, folder: str | os.PathLike | None = None)
             tmp.replace(path)  # atomic: a reader sees the whole file or none
         except OSError:
             pass  # read-only cache: the program still runs, untraced next time is lost
-    return jax.jit(program.call)
+    return jax.jit(lambda *a: program.call(*jax.tree_util.tree_leaves(a)))

@@ -16,6 +16,7 @@ import jax
 import numpy as np
 
 from jaxmpc import sweep
+from jaxmpc.core.cache import exported
 from jaxmpc.core.compile import compile_lowered
 from jaxmpc.stability.linear import linearise, spectral_radius
 from jaxmpc.stability.spec import StabilityConfig
@@ -82,7 +83,11 @@ def stability_map(spec: sweep.SweepSpec, scfg: StabilityConfig = StabilityConfig
             base = sweep.base_scenario(spec, cfg)
             fn = jax.jit(jax.vmap(lambda v, cfg=cfg, base=base: linearise(
                 cfg, sweep.build_scenario(spec, cfg, base, v), scfg)))
-            lowered[key] = fn.lower(sweep.chunk_values(spec, job.padded(chunk)))
+            values = sweep.chunk_values(spec, job.padded(chunk))
+            # Traced once over runs (the compile cache keeps the executable, this the trace).
+            program = exported(fn, (values,), repr(("linearise", repr(scfg),
+                                                     sweep.program_key(spec, cfg, base))))
+            lowered[key] = program.lower(values)
     workers = max(1, min(len(lowered), compile_workers or os.cpu_count() or 1))
     with ThreadPoolExecutor(workers) as pool:
         fns = dict(zip(lowered, pool.map(lambda low: compile_lowered(low, scfg.fast_compile),

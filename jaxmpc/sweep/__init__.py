@@ -16,7 +16,7 @@ Example:
 
 from jaxmpc.sweep.run import (METRIC_COLUMNS, STATUSES, Job, SweepResult, check_size, chunk_size,
                               chunk_values, make_chunk_runner, metric_columns, plan,
-                              projected_size, run_job, run_sweep, variant_sharding)
+                              program_key, projected_size, run_job, run_sweep, variant_sharding)
 from jaxmpc.sweep.spec import (STATIC_AXES, SweepSpec, base_scenario, build_scenario,
                                describe_gains, load_spec, loop_config, parameter_names,
                                parse_spec, variant_table)
@@ -26,6 +26,7 @@ __all__ = [
     "Job", "METRIC_COLUMNS", "Replay", "ReplayMismatch", "Replayer", "STATIC_AXES", "STATUSES",
     "SweepResult", "SweepSpec", "base_scenario", "build_scenario", "check_size", "chunk_size",
     "chunk_values", "describe_gains", "load_spec", "loop_config", "make_chunk_runner",
-    "metric_columns", "parameter_names", "parse_spec", "plan", "projected_size", "replay",
+    "metric_columns", "parameter_names", "parse_spec", "plan", "program_key", "projected_size",
+    "replay",
     "run_job", "run_sweep", "variant_sharding", "variant_table",
 ]

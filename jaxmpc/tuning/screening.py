@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxmpc import pid
+from jaxmpc.core.cache import exported
 from jaxmpc.rollout import LoopConfig, Scenario
 from jaxmpc.tuning import constraints as cons
 from jaxmpc.tuning.objective import aggregate, variant_loss
@@ -140,15 +141,22 @@ def rho_fn(cfg: LoopConfig, names: tuple, fixed_items: tuple):
 _COMPILED: dict = {}  # (jitted fn, argument shapes) -> executable, for this process
 
 
-def _timed(fn, *args):
-    """(output, run time [s], compile time [s]) of fn(*args); an executable
-    compiled earlier for the same shapes is reused (its compile time is 0)."""
+def _compiled(fn, args: tuple, program: tuple):
+    """The executable of the jitted `fn` for `args`: compiled once per process and
+    argument shapes, traced once over runs (`cache.exported`, keyed on `program`:
+    the static arguments `fn` was built from)."""
     leaves, tree = jax.tree_util.tree_flatten(args)
     key = (fn, tree, tuple((np.shape(x), str(getattr(x, "dtype", type(x)))) for x in leaves))
+    if key not in _COMPILED:
+        _COMPILED[key] = exported(fn, args, repr(program)).lower(*args).compile()
+    return _COMPILED[key]
+
+
+def _timed(fn, args: tuple, program: tuple):
+    """(output, run time [s], compile time [s]) of fn(*args) (`_compiled`: an
+    executable compiled earlier for the same shapes costs no compile time)."""
     t0 = time.perf_counter()
-    compiled = _COMPILED.get(key)
-    if compiled is None:
-        compiled = _COMPILED[key] = fn.lower(*args).compile()
+    compiled = _compiled(fn, args, program)
     t1 = time.perf_counter()
     out = jax.block_until_ready(compiled(*args))
     return out, time.perf_counter() - t1, t1 - t0
@@ -169,8 +177,8 @@ def screen(problem: Problem, group: dict, candidates: dict, *, rho: bool | int =
     dtype = problem.batch.model.mass.dtype
     params = as_arrays(candidates, dtype)
     fixed = tuple(sorted((k, float(v)) for k, v in problem.fixed.items() if k not in params))
-    fn = screen_fn(cfg, problem.loss, problem.objective, tuple(params), fixed)
-    out, wall, comp = _timed(fn, params, problem.batch)
+    static = (cfg, problem.loss, problem.objective, tuple(params), fixed)
+    out, wall, comp = _timed(screen_fn(*static), (params, problem.batch), ("screen",) + static)
     out = {k: np.asarray(v) for k, v in out.items()}
     K = out["objective"].shape[0]
     rho_v = np.full(K, np.nan)
@@ -204,8 +212,8 @@ def screen_rho(problem: Problem, group: dict, candidates: dict, *, timed: bool =
     if not params:
         params = {}
     fixed = tuple(sorted((k, float(v)) for k, v in problem.fixed.items() if k not in params))
-    fn = jacobian_fn(cfg, tuple(params), fixed)
-    J, wall, comp = _timed(fn, params, problem.batch)
+    static = (cfg, tuple(params), fixed)
+    J, wall, comp = _timed(jacobian_fn(*static), (params, problem.batch), ("jacobian",) + static)
     t0 = time.perf_counter()
     rho = cons.rho_from_jacobians(np.asarray(J), cons.drop_for(cfg))
     wall += time.perf_counter() - t0
@@ -277,11 +285,13 @@ def check(problem: Problem, group: dict, params: dict) -> Check:
     pv = {k: jnp.broadcast_to(jnp.asarray(np.asarray(v, np.float64), dtype), (n,))
           if k not in ("hp", "lam") else jnp.asarray(float(np.asarray(v).ravel()[0]), dtype)
           for k, v in sorted(params.items())}
-    out = {k: np.asarray(v) for k, v in _check_fn(cfg, problem.loss, fixed)(
-        pv, problem.batch).items()}
-    rcfg = problem.group_cfg(group).replace(quantize=False, checkpoint=False)
-    rho = float(np.max(rho_fn(rcfg, tuple(pv), fixed)(
-        jax.tree_util.tree_map(lambda x: x[None], pv), problem.batch)))
+    static = (cfg, problem.loss, fixed)
+    args = (pv, problem.batch)
+    out = {k: np.asarray(v) for k, v in _compiled(_check_fn(*static), args,
+                                                  ("check",) + static)(*args).items()}
+    static = (problem.group_cfg(group).replace(quantize=False, checkpoint=False), tuple(pv), fixed)
+    args = (jax.tree_util.tree_map(lambda x: x[None], pv), problem.batch)
+    rho = float(np.max(_compiled(rho_fn(*static), args, ("rho",) + static)(*args)))
     obj = float(aggregate(jnp.asarray(out["loss"]), problem.objective))
     c = problem.constraints
     feas = bool(cons.feasible(c, np.array([rho]), np.array([np.min(out["min_tension"])]),
