@@ -339,10 +339,14 @@ METHODS = {"grid": run_grid, "random": run_random, "nelder-mead": run_nelder_mea
 # ------------------------------------------------------------------ driver
 
 
-def build(name: str, full: bool):
+def build(name: str, full: bool, local: str | None = None):
     spec_path, cpu = PROBLEMS[name]
     s = search_run.load_search_spec(ROOT / spec_path)
     budget = s["budget"]
+    if local is not None:  # the tuner's local search (Budget.local)
+        import dataclasses
+
+        budget = dataclasses.replace(budget, local=local)
     dur = None
     if not full:
         import dataclasses
@@ -357,8 +361,8 @@ def build(name: str, full: bool):
     return spec_path, s, problem, budget
 
 
-def run_problem(name, full, batch, seed, methods, referee=True):
-    spec_path, s, problem, budget = build(name, full)
+def run_problem(name, full, batch, seed, methods, referee=True, local=None):
+    spec_path, s, problem, budget = build(name, full, local)
     N = problem.n_variants
     groups = list(problem.all_groups())
     print(f"\n== {name}: {spec_path}, window {problem.cfg.duration} s, {N} variants, "
@@ -476,6 +480,8 @@ def main(argv=None):
     ap.add_argument("--json", default=None)
     ap.add_argument("--no-referee", dest="referee", action="store_false",
                     help="skip the float64 re-check of every method's best point")
+    ap.add_argument("--local", default=None, choices=("box", "cmaes"),
+                    help="the tuner's local search (Budget.local; default: the spec's)")
     args = ap.parse_args(argv)
     print(f"jax {jax.__version__} on {jax.default_backend()} ({platform.machine()}, "
           f"{jax.device_count()} device(s)); {'full' if args.full else 'CPU-reduced'} budgets")
@@ -493,7 +499,8 @@ def main(argv=None):
                 cmd = [sys.executable, __file__, "--problems", name, "--json", tmp.name,
                        "--batch", str(args.batch), "--seed", str(args.seed),
                        "--methods", args.methods] + (["--full"] if args.full else []) + (
-                       [] if args.referee else ["--no-referee"])
+                       [] if args.referee else ["--no-referee"]) + (
+                       ["--local", args.local] if args.local else [])
                 subprocess.run(cmd, check=True)
                 outs += json.loads(Path(tmp.name).read_text())
             if args.json:
@@ -501,7 +508,7 @@ def main(argv=None):
         print("\n\n".join(format_table(o) for o in outs))
         return 0
     out = run_problem(names[0], args.full, args.batch, args.seed, args.methods.split(","),
-                      args.referee)
+                      args.referee, args.local)
     print("\n" + format_table(out), flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps([out], indent=1, default=float))

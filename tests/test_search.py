@@ -9,6 +9,7 @@ Jacobian (minutes on two cores) and runs only with JAXMPC_SLOW=1.
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import tomllib
 from pathlib import Path
@@ -119,21 +120,27 @@ def test_screen_rho_on_the_host_equals_rho_in_graph():
     np.testing.assert_allclose(host, graph, rtol=1e-12)
 
 
+@functools.lru_cache(maxsize=1)
+def _smooth_pi_problem():
+    """(pendulum PI problem with exact encoders, the best stable point of a dense
+    48 x 48 log grid over its ranges: the reference optimum)."""
+    prob = _problem(constraints=cons.Constraints(rho_margin=0.0, tension_floor=-np.inf),
+                    quantize=False)
+    g = np.exp(np.linspace(np.log(0.1), np.log(300.0), 48))
+    h = np.exp(np.linspace(np.log(1.0), np.log(1e5), 48))
+    KP, KI = np.meshgrid(g, h, indexing="ij")
+    grid = S.screen(prob, prob.groups[0], {"kp": KP.ravel(), "ki": KI.ravel()}, rho=True)
+    return prob, float(np.min(grid.objective[grid.feasible]))  # stable, no divergence
+
+
 def test_search_finds_known_optimum_from_bad_start():
     """Pendulum PI, 0.5 s window, exact encoders (a smooth loss: with quantised
     encoders it is piecewise constant at the 1e-2 level, and "the optimum" is
     not defined to 0.1 %): a dense 48 x 48 log grid of the stable points is
     the reference optimum. From the bad start (kp = 0.2, ki = 2) the gradient
     tuner alone stays far off; the search reaches the grid's optimum."""
-    prob = _problem(constraints=cons.Constraints(rho_margin=0.0, tension_floor=-np.inf),
-                    quantize=False)
+    prob, grid_best = _smooth_pi_problem()
     group = prob.groups[0]
-    g = np.exp(np.linspace(np.log(0.1), np.log(300.0), 48))
-    h = np.exp(np.linspace(np.log(1.0), np.log(1e5), 48))
-    KP, KI = np.meshgrid(g, h, indexing="ij")
-    grid = S.screen(prob, group, {"kp": KP.ravel(), "ki": KI.ravel()}, rho=True)
-    grid_best = float(np.min(grid.objective[grid.feasible]))  # stable (rho <= 1), no divergence
-
     bad = {"kp": 0.2, "ki": 2.0}
     bad_loss = S.check(prob, group, bad).objective
     assert bad_loss > 5 * grid_best
@@ -152,6 +159,24 @@ def test_search_finds_known_optimum_from_bad_start():
     b = out.budget
     assert b["screen_candidates"] == 256 and b["gradient_evaluations"] == 11 * 2 * 2
     assert b["rollouts"] >= 256 * 2
+
+
+def test_cmaes_local_search_finds_the_known_optimum_without_gradients():
+    """Budget.local = "cmaes": from a coarse screen (16 points), CMA-ES generations
+    of 8 alone (no gradient steps) reach the dense grid's optimum, spending exactly
+    local_rounds x n_screen evaluations."""
+    prob, grid_best = _smooth_pi_problem()
+    group = prob.groups[0]
+    budget = S.Budget(n_screen=16, top_k=2, refine_groups=1, steps=0, local_rounds=8,
+                      local="cmaes", local_population=8)
+    sr = S.screen(prob, group, S.sobol(prob.space, ("kp", "ki"), 16, seed=0), rho=True)
+    gens = S.LOCAL["cmaes"](prob, group, ("kp", "ki"), sr, budget, seed=0)
+    assert [g.objective.shape[0] for g in gens] == [8] * 16
+    out = S.search(prob, budget, verbose=False)
+    assert out.best.loss <= 1.001 * grid_best
+    assert out.check.feasible and out.budget["gradient_evaluations"] == 0
+    with pytest.raises(ValueError, match="budget.local"):
+        S.Budget(local="nelder-mead")
 
 
 def test_constraints_reject_unstable_candidates():

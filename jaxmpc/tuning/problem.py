@@ -82,6 +82,10 @@ class Range:
         return Range(lo, hi, self.log, self.integer)
 
 
+LOCAL_SEARCHES = ("box", "cmaes")
+"""The local searches of `Budget.local`."""
+
+
 @dataclass(frozen=True)
 class Budget:
     """Search effort (equal for the controllers being compared).
@@ -94,10 +98,19 @@ class Budget:
         objective) are refined.
       steps: gradient steps per refinement.
       learning_rate, clip_norm, schedule: the optimiser's (Adam on log-gains).
-      local_rounds: rounds of local (shrunk-box) re-screening of every refined
-        group, before its gradient steps, each as large as the group's screen
-        (0 = none); `local_factor` the first box's width relative to the full
-        range, halved every round.
+      local_rounds: the local search of every refined group, before its gradient
+        steps, in units of the group's screen: it evaluates local_rounds x n_screen
+        candidates (0 = none).
+      local: how. "box": successive Sobol screenings in a box `local_factor` times
+        the range's width around the best point so far, halved every round (each
+        round reuses the screen's compiled call). "cmaes": CMA-ES (the `cmaes`
+        package) in the unit cube of the group's parameters, from its best
+        feasible screened point with step `local_factor`, generations of
+        `local_population` candidates (one compiled call each), restarted from the
+        best point with half the step when it converges; infeasible points rank
+        last. On a rugged loss (quantised encoders) it finds better points of the
+        basin than the boxes for the same evaluations (docs/issue12_baselines.md).
+      local_population: candidates per CMA-ES generation.
       rho_check: "all" (rho of every screened candidate) or an integer: rho
         only for that many best candidates by loss.
     """
@@ -112,6 +125,15 @@ class Budget:
     local_rounds: int = 3
     local_factor: float = 0.15
     rho_check: Any = "all"
+    local: str = "box"
+    local_population: int = 16
+
+    def __post_init__(self):
+        if self.local not in LOCAL_SEARCHES:
+            raise ValueError(f"budget.local: got {self.local!r}; expected one of {LOCAL_SEARCHES}")
+        if not (isinstance(self.local_population, int) and self.local_population >= 2):
+            raise ValueError(f"budget.local_population: got {self.local_population!r}; "
+                             "expected an integer >= 2")
 
     def describe(self) -> dict:
         return dataclasses.asdict(self)

@@ -20,10 +20,11 @@ the global picture, then refines:
   2. Feasibility (`jaxmpc.constraints`): rho <= 1 - margin, min tension >=
      floor, no divergence, on every tuning variant. Infeasible candidates are
      discarded.
-  3. Refinement, coarse to fine, in the best `refine_groups` groups. First
-     `local_rounds` local Sobol screenings of every active parameter, each as
-     large as the group's screen (reusing its compiled call), in boxes that
-     halve around the best point so far: they find the best of the basin,
+  3. Refinement, coarse to fine, in the best `refine_groups` groups. First a
+     local search of local_rounds x n_screen candidates (`Budget.local`): Sobol
+     screenings in boxes that halve around the best point so far ("box", each
+     reusing the screen's compiled call) or CMA-ES generations ("cmaes"): they
+     find the best of the basin,
      including what the gradient cannot move (an integer H_p under the
      preview or the general law, whose horizon is a mask; lambda) and the
      narrow feasible band where rho nearly binds. Their best `top_k` points go
@@ -74,6 +75,7 @@ from jaxmpc.tuning.problem import (
     MPC_STATIC,
     PID_PARAMS,
     PID_STATIC,
+    LOCAL_SEARCHES,
     Budget,
     Problem,
     Range,
@@ -250,6 +252,49 @@ def _local_rounds(problem: Problem, group: dict, names: tuple, sr: ScreenResult,
     return out
 
 
+def _local_cmaes(problem: Problem, group: dict, names: tuple, sr: ScreenResult,
+                 budget: Budget, seed: int) -> list[ScreenResult]:
+    """CMA-ES over the unit cube of the group's active parameters (each Range's own
+    scale), local_rounds x K evaluations in generations of `local_population`
+    (each one `screen` call, rho included), from the best feasible screened point
+    with step `local_factor`; when it converges it restarts from the best point
+    so far with half the step. Infeasible candidates rank last (cmaes needs finite
+    values). The global screen finds the basin; this adapts its steps to the
+    basin's shape, which on a rugged quantised loss finds better points than
+    shrinking boxes (`_local_rounds`) for the same evaluations."""
+    import cmaes
+
+    obj = _feasible_objective(sr)
+    if not names or not np.isfinite(obj).any():
+        return []
+    ranges = [problem.space[k] for k in names]
+    i = int(np.argmin(obj))
+    best_obj = float(obj[i])
+    best_u = np.clip([r.to_unit(sr.params[k][i]) for k, r in zip(names, ranges)], 0.0, 1.0)
+    pop, left, sigma, restart, out = budget.local_population, budget.local_rounds * len(obj), \
+        budget.local_factor, 0, []
+    while left >= pop:
+        opt = cmaes.CMA(mean=best_u, sigma=sigma, bounds=np.array([[0.0, 1.0]] * len(names)),
+                        population_size=pop, seed=seed + 2000 + restart)
+        while left >= pop and not opt.should_stop():
+            U = np.stack([opt.ask() for _ in range(pop)])
+            lr = screen(problem, group, {k: r.from_unit(U[:, j])
+                                         for j, (k, r) in enumerate(zip(names, ranges))}, rho=True)
+            out.append(lr)
+            left -= pop
+            y = _feasible_objective(lr)
+            j = int(np.argmin(y))
+            if y[j] < best_obj:
+                best_obj, best_u = float(y[j]), U[j]
+            opt.tell(list(zip(U, np.where(np.isfinite(y), y, 1e30))))
+        restart, sigma = restart + 1, 0.5 * sigma
+    return out
+
+
+LOCAL = {"box": _local_rounds, "cmaes": _local_cmaes}
+"""Budget.local -> the local search of a refined group (the same signature)."""
+
+
 CHECK_STOP = 1.2
 MAX_CHECKS = 6
 
@@ -324,7 +369,7 @@ def search(problem: Problem, budget: Budget = Budget(), *, seed: int = 0,
         starts = [_scalar_params(sr, i) for i in order]
         names = active_params(problem, group)
         if budget.local_rounds:
-            rounds = _local_rounds(problem, group, names, sr, budget, seed)
+            rounds = LOCAL[budget.local](problem, group, names, sr, budget, seed)
             for lr in rounds:
                 rollouts += lr.objective.shape[0] * problem.n_variants
                 wall += lr.wall_s
@@ -346,8 +391,9 @@ def search(problem: Problem, budget: Budget = Budget(), *, seed: int = 0,
                       if np.isfinite(o)]
             starts = [p for _, p in sorted(pooled, key=lambda t: t[0])[:budget.top_k]]
             found = f"{min(o.min() for o in lobj):.6g}" if rounds else "nothing new to evaluate"
-            log(f"  local screen {r['group']} ({len(rounds)} rounds x {sr.objective.shape[0]} "
-                f"candidates): {found}; {sum(x.wall_s for x in rounds):.1f} s + "
+            log(f"  local {budget.local} {r['group']} ({len(rounds)} calls, "
+                f"{sum(x.objective.shape[0] for x in rounds)} candidates): {found}; "
+                f"{sum(x.wall_s for x in rounds):.1f} s + "
                 f"{sum(x.compile_s for x in rounds):.1f} s compile")
         grad_ok = cfg.controller == "pid" or not hp_is_integer(cfg)
         if grad_ok and budget.steps > 0:
@@ -430,6 +476,7 @@ def search(problem: Problem, budget: Budget = Budget(), *, seed: int = 0,
 
 __all__ = [
     "Budget",
+    "LOCAL_SEARCHES",
     "Candidate",
     "Check",
     "END_SPEED_TOL",

@@ -81,6 +81,8 @@ BUDGET_SCHEMA = Table({
     "local_rounds": Number(0, 64, integer=True, default=3),
     "local_factor": Number(0.0, 1.0, lo_open=True, default=0.15),
     "rho_check": Either((Choice(("all",)), Number(1, 2**22, integer=True)), default="all"),
+    "local": Choice(S.LOCAL_SEARCHES, default="box"),
+    "local_population": Number(2, 4096, integer=True, default=16),
     "seed": Number(0, 2**31 - 1, integer=True, default=0),
 }, default={})
 """The [budget] table (`problem.Budget`'s fields, and the Sobol seed)."""
@@ -302,6 +304,7 @@ def write_result(path, s: dict, problem: S.Problem, res: S.SearchResult, meta: d
         n_screen=s["budget"].n_screen, top_k=s["budget"].top_k,
         refine_groups=s["budget"].refine_groups, steps=s["budget"].steps,
         learning_rate=s["budget"].learning_rate, local_rounds=s["budget"].local_rounds,
+        local=s["budget"].local, local_population=s["budget"].local_population,
         rho_check=str(s["budget"].rho_check), seed=s["seed"])
     # Best feasible screened objective per static group (quoted keys: they hold '=' and ',').
     tables["metadata.search"] = {json.dumps(r["group"]): float(r["best_objective"]) for r in res.groups}
