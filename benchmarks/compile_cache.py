@@ -8,15 +8,17 @@ gives the uncached time for comparison (--skip-nocache to skip it).
 Commands (outputs under a temporary folder):
   demo       jaxmpc sweep sweeps/demo_pendulum.toml sweeps/demo_robot.toml --force --out T
   tune       jaxmpc tune <small pendulum PID spec: 0.5 s, 3 Adam steps, 2 starts>
+  search     jaxmpc tune <small pendulum PID search spec: 2 groups x 16 Sobol points, a
+             local round, no gradient steps: the screening, rho and check programs>
   stability  jaxmpc stability <small robot spec: 4 horizons x 2 mass errors>
 
 Prints wall seconds per run and second / first. Target: demo second <= 40 %
 of the first.
 
 Usage:
-  python benchmarks/compile_cache.py                       # all three
+  python benchmarks/compile_cache.py                       # all four
   python benchmarks/compile_cache.py --commands demo
-  JAXMPC_SMOKE=1 python benchmarks/compile_cache.py        # tune + stability only
+  JAXMPC_SMOKE=1 python benchmarks/compile_cache.py        # all but the demo
 """
 
 from __future__ import annotations
@@ -54,6 +56,30 @@ starts = 2
 compare_mpc = false
 """
 
+SEARCH_SPEC = """
+[tune]
+plant = "pendulum"
+task = "velocity"
+controller = "pid"
+duration = 0.5
+[variants]
+seed = 0
+[variants.grid]
+"payload.mass" = [0.0, 0.05]
+[search]
+kp = [0.1, 1000.0]
+ki = [1.0, 1.0e6]
+fixed = {kd = 0.0, tau_f = 0.0}
+[search.static]
+anti_windup = ["clamp", "none"]
+[budget]
+n_screen = 16
+top_k = 1
+refine_groups = 1
+steps = 0
+local_rounds = 1
+"""
+
 STABILITY_SPEC = """
 [sweep]
 name = "stability_small"
@@ -71,12 +97,15 @@ Hp = [2, 4, 8, 14]
 def commands(tmp: Path) -> dict[str, list[str]]:
     (tmp / "tune_small.toml").write_text(TUNE_SPEC)
     (tmp / "stability_small.toml").write_text(STABILITY_SPEC)
+    (tmp / "search_small.toml").write_text(SEARCH_SPEC)
     cli = [sys.executable, "-m", "jaxmpc.cli"]
     return {
         "demo": cli + ["sweep", "sweeps/demo_pendulum.toml", "sweeps/demo_robot.toml", "--force",
                        "--quiet", "--out", str(tmp / "demo")],
         "tune": cli + ["tune", str(tmp / "tune_small.toml"), "--force", "--quiet",
                        "--out", str(tmp / "tune")],
+        "search": cli + ["tune", str(tmp / "search_small.toml"), "--force", "--quiet",
+                         "--out", str(tmp / "search")],
         "stability": cli + ["stability", str(tmp / "stability_small.toml"),
                             "--out", str(tmp / "stability")],
     }
@@ -96,7 +125,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--commands", nargs="*",
-                    default=["tune", "stability"] if SMOKE else ["demo", "tune", "stability"])
+                    default=["tune", "search", "stability"] if SMOKE
+                    else ["demo", "tune", "search", "stability"])
     ap.add_argument("--skip-nocache", action="store_true")
     args = ap.parse_args()
     rows = []
