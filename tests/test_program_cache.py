@@ -155,3 +155,31 @@ def test_the_tuners_screening_and_check_programs_are_traced_once(tmp_path, monke
     monkeypatch.setattr(screening, "_COMPILED", {})
     for a, b in zip(first, run()):
         np.testing.assert_array_equal(a, b)
+
+
+def test_the_gradient_tuners_step_is_traced_once(tmp_path, monkeypatch):
+    """`jaxmpc tune`'s gradient step (its optimiser state among the arguments and the
+    results) goes through the same cache: the second tune does not trace it and ends
+    with the same gains and loss."""
+    from jaxmpc import rollout as ro
+    from jaxmpc import tuning
+
+    monkeypatch.setattr(cache, "_export_folder", lambda: tmp_path / "exports")
+    cfg = ro.LoopConfig(plant="pendulum", task="velocity", controller="pid", duration=0.2)
+    batch, _ = tuning.make_variants(cfg, payloads=[0.0, 0.05])
+
+    def run():
+        return tuning.tune(cfg, batch, tunable=("kp", "ki"), steps=2, starts=2)
+
+    first = run()
+    assert len(_programs(tmp_path)) == 1
+
+    def no_tracing(*a, **k):
+        raise AssertionError("traced again")
+
+    monkeypatch.setattr(jax.export, "export", no_tracing)
+    jax.clear_caches()
+    again = run()
+    assert again.loss == first.loss
+    for a, b in zip(first.gains, again.gains):
+        np.testing.assert_array_equal(a, b)

@@ -105,9 +105,23 @@ def _export_folder() -> Path | None:
     return Path(jax.config.jax_compilation_cache_dir) / "exports"
 
 
-def _serializable() -> bool:
-    """Registers jaxmpc's output types with jax.export once; False without flatbuffers
-    (jax.export's serialiser)."""
+def _namedtuple_types(tree, found: set) -> set:
+    """The NamedTuple classes in a nest of tuples, lists and dicts (optax states...)."""
+    if isinstance(tree, tuple) and hasattr(type(tree), "_fields"):
+        found.add(type(tree))
+    if isinstance(tree, (tuple, list)):
+        for x in tree:
+            _namedtuple_types(x, found)
+    elif isinstance(tree, dict):
+        for x in tree.values():
+            _namedtuple_types(x, found)
+    return found
+
+
+def _serializable(args=()) -> bool:
+    """Registers with jax.export, once each, jaxmpc's output types and the NamedTuples
+    in `args` (a program that returns an updated argument, the tuner's optimiser state,
+    returns the same types); False without flatbuffers (jax.export's serialiser)."""
     import jax
 
     try:
@@ -118,7 +132,7 @@ def _serializable() -> bool:
     from jaxmpc.stability.linear import Linearisation
 
     with _REGISTER:
-        for cls in (rollout.Metrics, rollout.Traces, Linearisation):
+        for cls in _namedtuple_types(args, {rollout.Metrics, rollout.Traces, Linearisation}):
             if cls not in _SERIALIZED_TYPES:
                 jax.export.register_namedtuple_serialization(
                     cls, serialized_name=f"{cls.__module__}.{cls.__qualname__}")
@@ -155,7 +169,7 @@ def exported(fn, args: tuple, key: str, folder: str | os.PathLike | None = None)
     import jax
 
     folder = Path(folder) if folder is not None else _export_folder()
-    if folder is None or not _serializable():
+    if folder is None or not _serializable(args):
         return fn
     ident = repr((source_digest(), jax.__version__, jax.lib.__version__,
                   jax.config.jax_enable_x64, [(str(d), d.device_kind) for d in jax.devices()],

@@ -13,6 +13,7 @@ import numpy as np
 import optax
 
 from jaxmpc import pid
+from jaxmpc.core.cache import exported
 from jaxmpc.core.pytree import all_finite, cast
 from jaxmpc.rollout import LoopConfig, Scenario
 from jaxmpc.tuning.evaluate import as_batch, best_unflagged, hp_sweep
@@ -350,9 +351,12 @@ def tune(
     dropped = diverged_total = 0
     t_start = time.perf_counter()
     compile_time = 0.0
+    # Traced once over runs, like a sweep's programs (`cache.exported`, keyed on the Setup).
+    step = exported(jax.jit(functools.partial(_step, setup)),
+                    (state, batch, base_gains, base_hp), repr(("tune step", setup)))
     for it in range(steps + 1):
         # The last call only evaluates (its update is discarded): one compiled kernel.
-        state, info = _step(setup, state, batch, base_gains, base_hp)
+        state, info = step(state, batch, base_gains, base_hp)
         values = np.asarray(info["value"], np.float64)
         if it == 0:
             compile_time = time.perf_counter() - t_start
