@@ -271,8 +271,8 @@ def _local_cmaes(problem: Problem, group: dict, names: tuple, sr: ScreenResult,
     i = int(np.argmin(obj))
     best_obj = float(obj[i])
     best_u = np.clip([r.to_unit(sr.params[k][i]) for k, r in zip(names, ranges)], 0.0, 1.0)
-    pop, left, sigma, restart, out = budget.local_population, budget.local_rounds * len(obj), \
-        budget.local_factor, 0, []
+    pop, left = budget.local_population, budget.local_rounds * len(obj)
+    sigma, restart, out = budget.local_factor, 0, []
     while left >= pop:
         opt = cmaes.CMA(mean=best_u, sigma=sigma, bounds=np.array([[0.0, 1.0]] * len(names)),
                         population_size=pop, seed=seed + 2000 + restart)
