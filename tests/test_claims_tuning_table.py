@@ -65,3 +65,36 @@ def test_readme_pid_edges_on_the_robot_follow_from_the_files():
                        r"in velocity", README.replace("\n", " "))
     assert stated, "README no longer states the robot PID's edges"
     assert _agrees(stated.group(1), position) and _agrees(stated.group(2), velocity)
+
+
+BASELINES = ROOT / "docs" / "benchmarks"
+VELOCITY_PID_RUNS = {  # README wording -> the benchmark's JSON (tuning_baselines.py --json)
+    "box": "tuning_baselines_robot_velocity_pid_float64.json",
+    "cmaes": "tuning_baselines_robot_velocity_pid_float64_cmaes.json",
+}
+
+
+def test_readme_robot_velocity_baselines_are_the_benchmarks_numbers():
+    """Every loss the README quotes for the float64 robot velocity PID baselines is in the
+    benchmark's recorded output (3 decimals, as printed), and the stated order holds."""
+    import json
+
+    text = README[README.index("Robot velocity PID (CPU-reduced, 2,078 rollouts"):]
+    text = text[:text.index("**Pareto fronts**")]
+    losses = {}
+    for run, name in VELOCITY_PID_RUNS.items():
+        for row in json.loads((BASELINES / name).read_text())[0]["rows"]:
+            method = "tuner" if row["method"].startswith("tuner") else row["method"]
+            losses[(run, method)] = row["loss64"]
+    quoted = {("box", "tuner"): "83.888", ("cmaes", "tuner"): "83.400",
+              ("box", "cma-es"): "83.354", ("box", "nelder-mead"): "83.719",
+              ("box", "optuna-tpe"): "83.858", ("box", "grid"): "86.24", ("box", "random"): "85.90"}
+    for key, shown in quoted.items():
+        assert shown in text, (key, shown)
+        digits = len(shown.split(".")[1])
+        assert f"{losses[key]:.{digits}f}" == shown, (key, losses[key], shown)
+    # The CMA-ES baseline is the same in both runs (same seed and budget) and stays best.
+    assert losses[("box", "cma-es")] == losses[("cmaes", "cma-es")]
+    assert losses[("box", "cma-es")] < losses[("cmaes", "tuner")] < losses[("box", "nelder-mead")]
+    assert "0.06 % lower" in text
+    assert abs(losses[("cmaes", "tuner")] / losses[("box", "cma-es")] - 1.0006) < 0.00005
