@@ -46,15 +46,7 @@ def _variants(cfg: ro.LoopConfig) -> dict:
     plants = {"period": plant, "without tensions": plant._replace(tensions=no_tensions),
               "without plant step": plant._replace(step=no_step),
               "without both": plant._replace(step=no_step, tensions=no_tensions)}
-
-    def make(pl):
-        def loop_step(s, x, eps):
-            loop = x["loop"]
-            loop = loop._replace(plant=loop.plant._replace(position=loop.plant.position + eps))
-            return ro.loop_step(cfg, s, pl, ro.build_controller(cfg, s), loop, x["target"], None)
-        return loop_step
-
-    return {k: make(v) for k, v in plants.items()}
+    return {k: stage_costs.loop_step_stage(cfg, v) for k, v in plants.items()}
 
 
 def _arith_jaxpr(jaxpr, counts=None) -> collections.Counter:

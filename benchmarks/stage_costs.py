@@ -118,14 +118,21 @@ def _stages(cfg: ro.LoopConfig):
         st = x["state"]._replace(position=x["state"].position + eps)
         return plant.tensions(s.plant, st, x["torque"])
 
+    return dict(encoder=encoder, FK=fk, terms=terms, law=law, plant=plant_step,
+                tensions=tensions, loop_step=loop_step_stage(cfg, plant))
+
+
+def loop_step_stage(cfg: ro.LoopConfig, plant):
+    """The whole control period (`rollout.loop_step` on `plant`, a `Plant`) as a stage
+    function f(scenario, inputs, eps) of `_stages`; eps shifts the plant's position."""
+
     def loop_step(s, x, eps):
         ctrl = ro.build_controller(cfg, s)
         loop = x["loop"]
         loop = loop._replace(plant=loop.plant._replace(position=loop.plant.position + eps))
         return ro.loop_step(cfg, s, plant, ctrl, loop, x["target"], None)
 
-    return dict(encoder=encoder, FK=fk, terms=terms, law=law, plant=plant_step,
-                tensions=tensions, loop_step=loop_step)
+    return loop_step
 
 
 CARD_LIMITS = {  # device_kind: (fp32 non-tensor flop/s, memory bandwidth B/s), vendor sheets

@@ -65,6 +65,7 @@ Run:  python benchmarks/tuning_baselines.py [--problems pendulum_pid,...] [--ful
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import platform
@@ -344,19 +345,13 @@ def build(name: str, full: bool, local: str | None = None):
     s = search_run.load_search_spec(ROOT / spec_path)
     budget = s["budget"]
     if local is not None:  # the tuner's local search (Budget.local)
-        import dataclasses
-
         budget = dataclasses.replace(budget, local=local)
     dur = None
     if not full:
-        import dataclasses
-
         budget = dataclasses.replace(budget, **cpu["budget"])
         dur = cpu["duration"]
     problem, _ = search_run.build_problem(s)
     if dur is not None:
-        import dataclasses
-
         problem = dataclasses.replace(problem, cfg=problem.cfg.replace(duration=dur))
     return spec_path, s, problem, budget
 
@@ -413,8 +408,6 @@ def run_problem(name, full, batch, seed, methods, referee=True, local=None):
         # shapes flip encoder counts and move the loss by ~1-2 % (measured on the
         # pendulum PID: 2437 batched, 2488 single, 2464 in float64), more than the
         # gaps between methods; float64 moves it by ~1e-4 %.
-        import dataclasses
-
         import jax.numpy as jnp
 
         jax.config.update("jax_enable_x64", True)
@@ -480,7 +473,7 @@ def main(argv=None):
     ap.add_argument("--json", default=None)
     ap.add_argument("--no-referee", dest="referee", action="store_false",
                     help="skip the float64 re-check of every method's best point")
-    ap.add_argument("--local", default=None, choices=("box", "cmaes"),
+    ap.add_argument("--local", default=None, choices=S.LOCAL_SEARCHES,
                     help="the tuner's local search (Budget.local; default: the spec's)")
     args = ap.parse_args(argv)
     print(f"jax {jax.__version__} on {jax.default_backend()} ({platform.machine()}, "

@@ -327,10 +327,10 @@ def screen_family(spec: CompareSpec, family: str, batch, verbose=True) -> Screen
     cpu_batch = jax.device_put(batch, cpu)
     parts = []
     wall = comp = 0.0
+    n = per_group(spec, family)
     for gi, group in enumerate(prob.all_groups()):
         cfg = prob.group_cfg(group)
         names = S.active_params(prob, group)
-        n = per_group(spec, family)
         cands = S.sobol(prob.space, names, n, spec.seed + gi, S.hp_is_integer(cfg))
         cands = {k: v[:n] for k, v in cands.items()}  # sobol rounds up to a power of 2
         if S.hp_is_integer(cfg):
