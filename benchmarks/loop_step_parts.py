@@ -43,9 +43,11 @@ def _variants(cfg: ro.LoopConfig) -> dict:
     plant = ro.plant_functions(cfg)
     no_step = lambda p, st, tq, dt: st._replace(velocity=st.velocity + tq[:3])  # noqa: E731
     no_tensions = lambda p, st, tq: jnp.zeros(6, tq.dtype) + tq[0]  # noqa: E731
-    plants = {"period": plant, "without tensions": plant._replace(tensions=no_tensions),
-              "without plant step": plant._replace(step=no_step),
-              "without both": plant._replace(step=no_step, tensions=no_tensions)}
+    apart = plant._replace(step_with_tensions=None)  # the step and the tensions separately
+    plants = {"period": plant, "period, tensions apart": apart,
+              "without tensions": apart._replace(tensions=no_tensions),
+              "without plant step": apart._replace(step=no_step),
+              "without both": apart._replace(step=no_step, tensions=no_tensions)}
     return {k: stage_costs.loop_step_stage(cfg, v) for k, v in plants.items()}
 
 
@@ -99,9 +101,11 @@ def main() -> None:
     print(f"\n{'variant':22s} {'us/v-step':>10s}")
     for k, v in us.items():
         print(f"{k:22s} {v:10.3f}")
-    print(f"in context: plant step {us['period'] - us['without plant step']:.3f} us, tensions "
-          f"{us['period'] - us['without tensions']:.3f} us, the rest (encoder, FK, terms, "
-          f"law, glue) {us['without both']:.3f} us")
+    apart = us["period, tensions apart"]
+    print(f"in context (tensions apart): plant step {apart - us['without plant step']:.3f} us, "
+          f"tensions {apart - us['without tensions']:.3f} us, the rest (encoder, FK, terms, "
+          f"law, glue) {us['without both']:.3f} us; the tensions from the step's first "
+          f"evaluation cost {us['period'] - us['without tensions']:.3f} us")
     if args.counts:
         print(f"\n{'stage':10s} {'jaxpr arith':>12s} {'fused arith':>12s} {'ratio':>6s} "
               f"{'fusions':>8s}")

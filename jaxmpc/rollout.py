@@ -29,7 +29,7 @@ from jaxmpc import control, pid, references, sensors
 from jaxmpc.core.pytree import all_finite
 from jaxmpc.plants import registry
 from jaxmpc.plants.cable_robot import CLOSED_LOOP_FK_ITERATIONS
-from jaxmpc.plants.base import Plant
+from jaxmpc.plants.base import Plant, step_and_tensions
 
 PLANTS = registry.PLANTS
 BACKENDS = registry.BACKENDS
@@ -307,9 +307,9 @@ def loop_step(cfg: LoopConfig, sc: Scenario, plant: Plant, controller: control.C
     u, ctrl = controller.update(state.ctrl, control.Observation(q_m, qd_m, M, h), target)
     u = jnp.clip(u, -sc.model.current_limit, sc.model.current_limit)
     torque = sc.plant.torque_constant * u
-    new_plant = plant.step(sc.plant, state.plant, torque, cfg.Ts)
+    new_plant, tension = step_and_tensions(plant, sc.plant, state.plant, torque, cfg.Ts)
     signals = dict(theta=theta, theta_dot=theta_dot, q_meas=q_m, u=u, du=u - state.u_prev,
-                   tension=plant.tensions(sc.plant, state.plant, torque), residual=residual)
+                   tension=tension, residual=residual)
     return LoopState(new_plant, encoder, ctrl, pose, u), signals
 
 

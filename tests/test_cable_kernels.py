@@ -76,3 +76,32 @@ def test_forward_kinematics_recovers_pose(batch):
     np.testing.assert_allclose(np.abs(np.sum(np.asarray(q) * np.asarray(s.quat), 1)), 1.0,
                                atol=1e-12)
     assert float(jnp.max(res)) < 1e-10
+
+
+def test_step_with_tensions_equals_the_step_and_the_tensions_apart(batch):
+    """The tensions read from the step's first plant evaluation are the tensions at the
+    start (the first stage evaluates the plant there, under the same torques), for both
+    integrators and unrolled and scanned substeps; the step itself is unchanged."""
+    p, s, tau, _ = batch
+    for integrator in (cr.RK4, cr.SEMI_IMPLICIT_EULER):
+        for sub in (1, 2, 6):
+            ps = dataclasses.replace(p, substeps=sub, integrator=integrator)
+            fused = jax.jit(jax.vmap(lambda s, t, ps=ps: cr.step_with_tensions(ps, s, t, 2e-3)))
+            apart = jax.jit(jax.vmap(lambda s, t, ps=ps: (cr.step(ps, s, t, 2e-3),
+                                                          cr.cable_tensions(ps, s, t))))
+            _close(fused(s, tau), apart(s, tau))
+
+
+def test_the_loop_takes_the_shared_tensions_and_the_pallas_plant_does_not():
+    from jaxmpc.plants import registry
+    from jaxmpc.plants.base import step_and_tensions
+
+    assert registry.dynamics("cable_robot", "jax").step_with_tensions is cr.step_with_tensions
+    # Its step is replaced, so the JAX pair must not run in its place.
+    assert registry.dynamics("cable_robot", "pallas").step_with_tensions is None
+    p = cr.default_params()
+    s = cr.initial_state(p, jnp.zeros(3), jnp.array([1.0, 0.0, 0.0, 0.0]))
+    tau = jnp.full(6, -0.3)
+    plant = registry.dynamics("cable_robot", "jax")
+    _close(step_and_tensions(plant, p, s, tau, 1e-3),
+           step_and_tensions(plant._replace(step_with_tensions=None), p, s, tau, 1e-3))

@@ -19,10 +19,13 @@ def _axpy(a, x, y):
     return jax.tree_util.tree_map(lambda xi, yi: yi + a * xi, x, y)
 
 
-def rk4(f: Callable[[Y], Y], y: Y, h, stages: str = "scan") -> Y:
+def rk4(f: Callable[[Y], Y], y: Y, h, stages: str = "scan", has_aux: bool = False):
     """One classical Runge-Kutta step of y' = f(y) with step h (4th order).
 
-    `y` and `f(y)` are pytrees of the same structure. `stages` says how the four
+    `y` and `f(y)` are pytrees of the same structure. With `has_aux`, f returns
+    (f(y), aux) and rk4 returns (the step, aux of the first stage): the first stage
+    evaluates f at y itself, so what else that evaluation gives (the robot's cable
+    tensions) comes at no second evaluation ("scan" and "unrolled"). `stages` says how the four
     stages are written (same arithmetic in each):
       "scan" (default): a `lax.scan` over the stage coefficients, so `f` appears once
         in the compiled graph: for the cable robot this cuts compile time about
@@ -33,21 +36,26 @@ def rk4(f: Callable[[Y], Y], y: Y, h, stages: str = "scan") -> Y:
         (no stacked arrays): the form a Pallas GPU kernel can lower (`cable_pallas`).
     """
     dtype = jnp.result_type(*jax.tree_util.tree_leaves(y))
+    fa = f if has_aux else (lambda x: (f(x), None))
     if stages == "unrolled":
-        acc, k = y, None
+        acc, k, first = y, None, None
         for shift, weight in zip(_STAGE_SHIFT, _STAGE_WEIGHT):
-            k = f(y if k is None else _axpy(jnp.asarray(shift, dtype) * h, k, y))
+            k, aux = fa(y if k is None else _axpy(jnp.asarray(shift, dtype) * h, k, y))
+            first = aux if first is None else first
             acc = _axpy(jnp.asarray(weight, dtype) * h, k, acc)
-        return acc
+        return (acc, first) if has_aux else acc
     zeros = jax.tree_util.tree_map(jnp.zeros_like, y)
 
     def stage(carry, coeffs):
         acc, k_prev = carry
         shift, weight = coeffs
-        k = f(_axpy(shift * h, k_prev, y))
-        return (_axpy(weight * h, k, acc), k), None
+        k, aux = fa(_axpy(shift * h, k_prev, y))
+        return (_axpy(weight * h, k, acc), k), aux
 
     if stages == "fori":
+        if has_aux:
+            raise ValueError("rk4: has_aux needs stages 'scan' or 'unrolled', not 'fori'")
+
         def indexed(i, carry):
             # The coefficients as exact polynomials of the stage index t = 0..3 (Pallas'
             # Triton lowering takes no booleans here): middle(t) = 0, 1, 1, 0 and
@@ -62,5 +70,7 @@ def rk4(f: Callable[[Y], Y], y: Y, h, stages: str = "scan") -> Y:
         raise ValueError(f"stages: got {stages!r}; expected 'scan', 'unrolled' or 'fori'")
     shifts = jnp.asarray(_STAGE_SHIFT, dtype)
     weights = jnp.asarray(_STAGE_WEIGHT, dtype)
-    (out, _), _ = jax.lax.scan(stage, (y, zeros), (shifts, weights))
+    (out, _), auxs = jax.lax.scan(stage, (y, zeros), (shifts, weights))
+    if has_aux:
+        return out, jax.tree_util.tree_map(lambda a: a[0], auxs)
     return out

@@ -134,13 +134,25 @@ def accelerations(p, position, R, v, w, torque, gyroscopic: int):
     return xdd, K, thetadot, kdx
 
 
+def _tensions(p, torque, xdd, K, thetadot, kdx):
+    """Cable tensions (6,) [N] of an `accelerations` evaluation (its outputs after
+    torque), from each pulley's balance I_p thetaddot = tau + r t - K_nu thetadot
+    with thetaddot = K xddot + Kdot xdot."""
+    return pack([(_axis(p.pulley_inertia, i) * (dot(K[i], xdd) + kdx[i])
+                  + _axis(p.viscous_friction, i) * thetadot[i] - torque[i])
+                 / _axis(p.pulley_radius, i) for i in range(N)])
+
+
 def _dexp_inv(phi, w):
     c = cross(phi, w)
     return tuple(w[k] - 0.5 * c[k] + cross(phi, c)[k] / 12.0 for k in range(3))
 
 
-def _rkmk4(p, position, quat, v, w, torque, h, gyroscopic, stages: str = "scan"):
-    """One RK-Munthe-Kaas 4 substep on (position, phi, v, w), q = exp(phi) q0.
+def _rkmk4(p, position, quat, v, w, torque, h, gyroscopic, stages: str = "scan",
+           tensions: bool = False):
+    """One RK-Munthe-Kaas 4 substep on (position, phi, v, w), q = exp(phi) q0;
+    with `tensions`, (the substep, the cable tensions at its start) from its first
+    stage.
 
     The four stages run in `integrators.rk4`'s `lax.scan`: one evaluation in
     the compiled graph. Unrolled, XLA:CPU compiled the step for 70-145 s and
@@ -154,64 +166,84 @@ def _rkmk4(p, position, quat, v, w, torque, h, gyroscopic, stages: str = "scan")
         # store q, instead of re-fusing exp and the product into each of the
         # ~80 fusions that read R (measured 3x slower per evaluation).
         R = rotation(quat_normalize(quat_mul(quat_exp(phi), quat)))
-        xdd = accelerations(p, c, R, vv, ww, torque, gyroscopic)[0]
-        return (vv, _dexp_inv(phi, ww), xdd[:3], xdd[3:])
+        ev = accelerations(p, c, R, vv, ww, torque, gyroscopic)
+        dy = (vv, _dexp_inv(phi, ww), ev[0][:3], ev[0][3:])
+        return (dy, _tensions(p, torque, *ev)) if tensions else dy
 
     zero = tuple(jnp.zeros_like(position[0]) for _ in range(3))  # (in a kernel: lanes)
-    c, phi, vn, wn = integrators.rk4(f, (position, zero, v, w), h, stages)
-    return c, quat_normalize(quat_mul(quat_exp(phi), quat)), vn, wn
+    out = integrators.rk4(f, (position, zero, v, w), h, stages, has_aux=tensions)
+    (c, phi, vn, wn), t = out if tensions else (out, None)
+    s = c, quat_normalize(quat_mul(quat_exp(phi), quat)), vn, wn
+    return (s, t) if tensions else s
 
 
-def _semi_implicit_euler(p, position, quat, v, w, torque, h, gyroscopic, stages: str = ""):
+def _semi_implicit_euler(p, position, quat, v, w, torque, h, gyroscopic, stages: str = "",
+                         tensions: bool = False):
     """Symplectic (semi-implicit) Euler: velocities first, then the pose with
     the new velocities; the orientation by the exact exponential. (`stages`: unused,
     one evaluation has no stages; the signature matches `_rkmk4`'s.)"""
-    xdd = accelerations(p, position, rotation(quat), v, w, torque, gyroscopic)[0]
+    ev = accelerations(p, position, rotation(quat), v, w, torque, gyroscopic)
+    xdd = ev[0]
     vn = axpy(h, xdd[:3], v)
     wn = axpy(h, xdd[3:], w)
     c = axpy(h, vn, position)
     q = quat_normalize(quat_mul(quat_exp(tuple(h * x for x in wn)), quat))
-    return c, q, vn, wn
+    return ((c, q, vn, wn), _tensions(p, torque, *ev)) if tensions else (c, q, vn, wn)
 
 
 def advance(p, s, tau, h, substeps: int, gyroscopic: int, integrator: int = RK4,
-            loops: bool = False):
+            loops: bool = False, tensions: bool = False):
     """`substeps` substeps of h [s] on s = (position, quat, velocity, omega) as tuples
     of scalars, under torques tau (tuple of 6) [N m]: written out, or with `loops`
     in `lax.fori_loop`s over the substeps and the RK4 stages (one evaluation in the
-    code: the GPU kernel's form, `cable_pallas`)."""
+    code: the GPU kernel's form, `cable_pallas`). With `tensions` (not with `loops`),
+    (s, the cable tensions (6,) [N] at the start, from the first evaluation)."""
     sub = _rkmk4 if integrator == RK4 else _semi_implicit_euler
     stages = "fori" if loops else "scan"
     one = lambda s: sub(p, *s, tau, h, gyroscopic, stages)  # noqa: E731
     if loops:
+        if tensions:
+            raise ValueError("advance: tensions need loops=False")
         return jax.lax.fori_loop(0, substeps, lambda _, s: one(s), s)
+    t = None
+    if tensions:
+        s, t = sub(p, *s, tau, h, gyroscopic, stages, tensions=True)
+        substeps -= 1
     for _ in range(substeps):
         s = one(s)
-    return s
+    return (s, t) if tensions else s
 
 
 def step(p, position, quat, velocity, omega, torque, dt, substeps: int, gyroscopic: int,
-         integrator: int = RK4):
+         integrator: int = RK4, tensions: bool = False):
     """Advances the plant by dt [s] under constant torques; arrays in, arrays out.
 
     Args:
       position (3,) [m], quat (4,), velocity (3,) [m/s], omega (3,) world [rad/s],
-      torque (6,) [N m]; substeps, gyroscopic, integrator: static.
+      torque (6,) [N m]; substeps, gyroscopic, integrator, tensions: static.
     Returns:
-      (position, quat, velocity, omega) as arrays.
+      (position, quat, velocity, omega) as arrays; with `tensions`, (that, the cable
+      tensions (6,) [N] at the start under these torques), read from the step's first
+      plant evaluation instead of a second one.
     """
     h = dt / substeps
     tau = unpack(torque, N)
     s = (unpack(position, 3), unpack(quat, 4), unpack(velocity, 3), unpack(omega, 3))
     if substeps <= MAX_UNROLLED_SUBSTEPS:
-        return tuple(pack(x) for x in advance(p, s, tau, h, substeps, gyroscopic, integrator))
+        out = advance(p, s, tau, h, substeps, gyroscopic, integrator, tensions=tensions)
+        s, t = out if tensions else (out, None)
+        s = tuple(pack(x) for x in s)
+        return (s, t) if tensions else s
 
     def body(arrays, _):
+        # Every substep's first evaluation gives its tensions; the first substep's are kept.
         one = advance(p, tuple(unpack(y, y.shape[0]) for y in arrays), tau, h, 1, gyroscopic,
-                      integrator)
-        return tuple(pack(x) for x in one), None
+                      integrator, tensions=tensions)
+        one, t = one if tensions else (one, None)
+        return tuple(pack(x) for x in one), t
 
-    return jax.lax.scan(body, tuple(pack(x) for x in s), None, length=substeps)[0]
+    s, ts = jax.lax.scan(body, tuple(pack(x) for x in s), None, length=substeps)
+    return (s, ts[0]) if tensions else s
 
 
 def joints(p, position, quat, velocity, omega):
@@ -219,6 +251,13 @@ def joints(p, position, quat, velocity, omega):
     g = cables(p, unpack(position, 3), rotation(unpack(quat, 4)))
     thetadot, _ = rates(g, unpack(velocity, 3), unpack(omega, 3))
     return pack([g.rho[i] / g.r[i] for i in range(N)]), pack(thetadot)
+
+
+def cable_tensions(p, position, quat, velocity, omega, torque, gyroscopic):
+    """Cable tensions (6,) [N] under torques (6,) [N m] (arrays); positive = taut."""
+    return _tensions(p, unpack(torque, N), *accelerations(
+        p, unpack(position, 3), rotation(unpack(quat, 4)), unpack(velocity, 3),
+        unpack(omega, 3), unpack(torque, N), gyroscopic))
 
 
 def joint_accelerations(p, position, quat, velocity, omega, torque, gyroscopic):

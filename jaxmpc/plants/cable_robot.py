@@ -368,6 +368,17 @@ def step(p: CableRobotParams, state: CableRobotState, torque: jax.Array, dt) -> 
         p.substeps, p.gyroscopic, p.integrator))
 
 
+def step_with_tensions(p: CableRobotParams, state: CableRobotState, torque: jax.Array,
+                       dt) -> tuple[CableRobotState, jax.Array]:
+    """(`step`, `cable_tensions` at the start): the tensions come from the step's first
+    plant evaluation (the same state and torques) instead of a second evaluation
+    (in the closed loop about 10 % of a control period on the CPU)."""
+    s, t = cable_kernels.step(p, state.position, state.quat, state.velocity,
+                              state.angular_velocity, torque, dt, p.substeps, p.gyroscopic,
+                              p.integrator, tensions=True)
+    return CableRobotState(*s), t
+
+
 def step_reference(p: CableRobotParams, state: CableRobotState, torque, dt) -> CableRobotState:
     """RK4 `step` with jnp arrays, scanned substeps and jvp Kdot (the test oracle)."""
     h = dt / p.substeps
@@ -393,11 +404,8 @@ def cable_tensions(p: CableRobotParams, state: CableRobotState, torque) -> jax.A
 
     From each pulley's balance I_p thetaddot = tau + r t - K_nu thetadot.
     """
-    # One plant evaluation gives both thetaddot and thetadot.
-    theta_ddot, theta_dot = cable_kernels.joint_accelerations(
-        p, state.position, state.quat, state.velocity, state.angular_velocity, torque,
-        p.gyroscopic)
-    return (p.pulley_inertia * theta_ddot + p.viscous_friction * theta_dot - torque) / p.pulley_radius
+    return cable_kernels.cable_tensions(p, state.position, state.quat, state.velocity,
+                                        state.angular_velocity, torque, p.gyroscopic)
 
 
 def energy(p: CableRobotParams, state: CableRobotState) -> jax.Array:
@@ -435,6 +443,7 @@ __all__ = [
     "spatial_inertia",
     "step",
     "step_reference",
+    "step_with_tensions",
     "terms",
     "terms_reference",
     "forward_kinematics_reference",

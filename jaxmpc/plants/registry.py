@@ -137,7 +137,8 @@ CABLE_ROBOT = PlantKind(
             p, traj.start, identity_quaternion(p.mass.dtype)),
         step=cable_robot.step,
         joints=cable_robot.joints,
-        tensions=cable_robot.cable_tensions),
+        tensions=cable_robot.cable_tensions,
+        step_with_tensions=cable_robot.step_with_tensions),
     joint_reference=references.robot_joint_reference,
     move_end_time=lambda traj: traj.duration,
     holding_current=_robot_hold,
@@ -188,7 +189,7 @@ def dynamics(name: str, backend: str = "jax") -> Plant:
     if backend == "pallas":
         from jaxmpc.plants import cable_pallas
 
-        return get(name).dynamics._replace(step=cable_pallas.step)
+        return get(name).dynamics._replace(step=cable_pallas.step, step_with_tensions=None)
     return get(name).dynamics
 
 
