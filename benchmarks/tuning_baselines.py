@@ -60,6 +60,9 @@ the tuner's `screen_rho` wherever jaxmpc.search puts it).
 
 Run:  python benchmarks/tuning_baselines.py [--problems pendulum_pid,...] [--full]
                                             [--json out.json] [--batch 16]
+      python benchmarks/tuning_baselines.py --full --problems robot_velocity_pid \
+          --tuner-result runs/tune/tune_robot_velocity --methods cma-es
+          # the baselines at the shipped search's own budget, against its finished run
 """
 
 from __future__ import annotations
@@ -356,25 +359,59 @@ def build(name: str, full: bool, local: str | None = None):
     return spec_path, s, problem, budget
 
 
-def run_problem(name, full, batch, seed, methods, referee=True, local=None):
+def _tuner_row(b: dict, N: int, **row) -> dict:
+    """The tuner's row; b: its SearchResult.budget (rollouts and gradient evaluations
+    on all N variants, wall times)."""
+    return dict(method="tuner (jaxmpc.tuning.search)",
+                evaluations=(b["rollouts"] + b["gradient_evaluations"]) // N,
+                eval_detail=f"{b['rollouts'] // N} forward + {b['gradient_evaluations'] // N} "
+                            f"gradient", wall_s=b["wall_s_without_compile"], **row)
+
+
+def tuner_row_from_run(folder: Path, s: dict, problem: S.Problem) -> dict:
+    """The tuner's row from a finished `jaxmpc tune` run of this very spec (its
+    summary.json), so that a baseline at the spec's full budget need not rerun the
+    search: its result, re-checked here, and its budget.
+
+    Raises:
+      ValueError: the folder holds no summary, or one of another spec's text.
+    """
+    path = Path(folder) / "summary.json"
+    if not path.is_file():
+        raise ValueError(f"--tuner-result: no {path}; expected a `jaxmpc tune SPEC --out` folder")
+    run = json.loads(path.read_text())
+    if run.get("spec_digest") != s["spec"].digest:
+        raise ValueError(f"--tuner-result: {path} is a run of another spec text "
+                         f"(digest {run.get('spec_digest')}, this spec's {s['spec'].digest})")
+    group, params = run["best"]["group"], run["best"]["params"]
+    ch = S.check(problem, group, params)
+    return _tuner_row(run["budget"], problem.n_variants, loss=ch.objective, feasible=ch.feasible,
+                      settled=ch.settled, group=S.group_name(group),
+                      wall_compile_s=run["budget"]["wall_s_total"], params=params,
+                      edges=run["edges"], search_loss=run["loss"], source=str(folder))
+
+
+def run_problem(name, full, batch, seed, methods, referee=True, local=None, tuner_result=None):
     spec_path, s, problem, budget = build(name, full, local)
     N = problem.n_variants
     groups = list(problem.all_groups())
     print(f"\n== {name}: {spec_path}, window {problem.cfg.duration} s, {N} variants, "
           f"{len(groups)} static groups; tuner Budget {budget}", flush=True)
-    t0 = time.perf_counter()
-    res = S.search(problem, budget, seed=s["seed"], verbose=False)
-    t_tuner = time.perf_counter() - t0
-    b = res.budget
-    evals = (b["rollouts"] + b["gradient_evaluations"]) // N
-    rows = [dict(method="tuner (jaxmpc.tuning.search)", loss=res.check.objective,
-                 feasible=res.check.feasible, settled=res.check.settled,
-                 group=S.group_name(res.best.group), evaluations=evals,
-                 eval_detail=f"{b['rollouts'] // N} forward + {b['gradient_evaluations'] // N} "
-                             f"gradient", wall_s=b["wall_s_without_compile"],
-                 wall_compile_s=t_tuner, params=res.best.params, edges=res.edges)]
-    print(f"  tuner: {res.check.objective:.6g} ({rows[0]['eval_detail']} evaluations, "
-          f"{t_tuner:.0f} s with compile)", flush=True)
+    if tuner_result is not None:
+        row = tuner_row_from_run(tuner_result, s, problem)
+        print(f"  tuner (from {tuner_result}): {row['loss']:.6g}, its run saw "
+              f"{row['search_loss']:.6g}", flush=True)
+    else:
+        t0 = time.perf_counter()
+        res = S.search(problem, budget, seed=s["seed"], verbose=False)
+        row = _tuner_row(res.budget, N, loss=res.check.objective, feasible=res.check.feasible,
+                         settled=res.check.settled, group=S.group_name(res.best.group),
+                         wall_compile_s=time.perf_counter() - t0, params=res.best.params,
+                         edges=res.edges)
+        print(f"  tuner: {row['loss']:.6g}", flush=True)
+    rows, evals = [row], row["evaluations"]
+    print(f"  tuner budget: {row['eval_detail']} evaluations, {row['wall_compile_s']:.0f} s "
+          f"with compile", flush=True)
     ev = Evaluator(problem, batch)
     for m in methods:
         ev.method = m
@@ -475,7 +512,14 @@ def main(argv=None):
                     help="skip the float64 re-check of every method's best point")
     ap.add_argument("--local", default=None, choices=S.LOCAL_SEARCHES,
                     help="the tuner's local search (Budget.local; default: the spec's)")
+    ap.add_argument("--tuner-result", default=None, metavar="FOLDER",
+                    help="with --full and one problem: take the tuner's result and budget "
+                         "from this `jaxmpc tune` output folder of the same spec instead of "
+                         "searching again")
     args = ap.parse_args(argv)
+    if args.tuner_result and not (args.full and "," not in args.problems and not args.local):
+        ap.error("--tuner-result: needs --full and one problem, without --local (it is the "
+                 "spec's own search at the spec's budget)")
     print(f"jax {jax.__version__} on {jax.default_backend()} ({platform.machine()}, "
           f"{jax.device_count()} device(s)); {'full' if args.full else 'CPU-reduced'} budgets")
     names = args.problems.split(",")
@@ -501,7 +545,7 @@ def main(argv=None):
         print("\n\n".join(format_table(o) for o in outs))
         return 0
     out = run_problem(names[0], args.full, args.batch, args.seed, args.methods.split(","),
-                      args.referee, args.local)
+                      args.referee, args.local, args.tuner_result)
     print("\n" + format_table(out), flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps([out], indent=1, default=float))
