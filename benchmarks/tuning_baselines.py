@@ -464,12 +464,14 @@ def run_problem(name, full, batch, seed, methods, referee=True, local=None, tune
 
 
 def format_table(out: dict) -> str:
+    dtype = out.get("dtype", "float32")
+    # A float64 criterion is its own referee: one re-check column, not two equal ones.
+    own = "" if dtype == "float64" else f" loss, {dtype} re-check |"
     lines = [f"{out['problem']} ({out['spec']}, window {out['duration']} s, {out['variants']} "
              f"variants, {out['groups']} groups)",
-             f"| method | loss, float64 re-check | loss, {out.get('dtype', 'float32')} re-check "
-             "| loss seen by the method | feasible | settled | evaluations | wall [s] | wall+compile [s] | group | "
-             "at range edge |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             f"| method | loss, float64 re-check |{own} loss seen by the method | feasible | "
+             "settled | evaluations | wall [s] | wall+compile [s] | group | at range edge |",
+             "|---|" + "---|" * (9 + bool(own))]
     ref = all("loss64" in r for r in out["rows"])
     key = "loss64" if ref else "loss"
     best = min(r[key] for r in out["rows"])
@@ -477,8 +479,8 @@ def format_table(out: dict) -> str:
         mark = " **(best)**" if r[key] == best else ""
         seen = r.get("search_loss")
         l64 = (f"{r['loss64']:.5g}" + ("" if r["feasible64"] else " (infeasible)")) if ref else "-"
-        lines.append(f"| {r['method']} | {l64}{mark if ref else ''} | "
-                     f"{r['loss']:.5g}{'' if ref else mark} | "
+        recheck = "" if not own else f" {r['loss']:.5g}{'' if ref else mark} |"
+        lines.append(f"| {r['method']} | {l64}{mark if ref else ''} |{recheck} "
                      f"{'-' if seen is None else f'{seen:.5g}'} | {r['feasible']} | "
                      f"{r['settled']} | {r['evaluations']} | {r['wall_s']:.1f} | "
                      f"{r['wall_compile_s']:.1f} | {r['group']} | "

@@ -98,3 +98,31 @@ def test_readme_robot_velocity_baselines_are_the_benchmarks_numbers():
     assert losses[("box", "cma-es")] < losses[("cmaes", "tuner")] < losses[("box", "nelder-mead")]
     assert "0.06 % lower" in text
     assert abs(losses[("cmaes", "tuner")] / losses[("box", "cma-es")] - 1.0006) < 0.00005
+
+
+FULL_BUDGET = {  # shipped file -> the baselines benchmark at its search's own budget
+    "tuned_pid_robot_velocity.toml": "tuning_baselines_robot_velocity_pid_full_cmaes.json",
+    "tuned_mpc_robot_velocity.toml": "tuning_baselines_robot_velocity_mpc_full_cmaes.json",
+}
+
+
+@pytest.mark.parametrize("shipped", FULL_BUDGET)
+def test_full_budget_baselines_ran_against_the_shipped_file_and_readme_quotes_them(shipped):
+    """The recorded full-budget benchmark is of the shipped file (its loss and its budget,
+    so a re-installed file makes it stale), no baseline in it scores lower on more
+    evaluations, and the README quotes its losses (3 decimals, or 2 above 100)."""
+    import json
+
+    out = json.loads((BASELINES / FULL_BUDGET[shipped]).read_text())[0]
+    meta = _meta(shipped)
+    tuner, *baselines = out["rows"]
+    assert tuner["loss64"] == pytest.approx(meta["criterion"]["loss"], rel=1e-12)
+    used = meta["budget"]["rollouts"] + meta["budget"]["gradient_evaluations"]
+    assert tuner["evaluations"] == used // out["variants"]
+    text = README[README.index("At the shipped searches' own budget"):]
+    text = text[:text.index("The robot position files still come")].replace("\n", " ")
+    for row in (tuner, *baselines):
+        assert row["evaluations"] <= tuner["evaluations"]
+        assert row["loss64"] >= tuner["loss64"], row["method"]
+        shown = f"{row['loss64']:.{2 if row['loss64'] > 100 else 3}f}"
+        assert shown in text, (row["method"], shown)
