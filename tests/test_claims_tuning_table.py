@@ -100,20 +100,23 @@ def test_readme_robot_velocity_baselines_are_the_benchmarks_numbers():
     assert abs(losses[("cmaes", "tuner")] / losses[("box", "cma-es")] - 1.0006) < 0.00005
 
 
-FULL_BUDGET = {  # shipped file -> the baselines benchmark at its search's own budget
-    "tuned_pid_robot_velocity.toml": "tuning_baselines_robot_velocity_pid_full_cmaes.json",
-    "tuned_mpc_robot_velocity.toml": "tuning_baselines_robot_velocity_mpc_full_cmaes.json",
+FULL_BUDGET = {  # shipped file -> (the baselines benchmark at its search's own budget, beaten)
+    "tuned_pid_robot_velocity.toml": ("tuning_baselines_robot_velocity_pid_full_cmaes.json", False),
+    "tuned_mpc_robot_velocity.toml": ("tuning_baselines_robot_velocity_mpc_full_cmaes.json", False),
+    "tuned_pid_robot_position.toml": ("tuning_baselines_robot_position_pid_full_cmaes.json", True),
 }
 
 
 @pytest.mark.parametrize("shipped", FULL_BUDGET)
 def test_full_budget_baselines_ran_against_the_shipped_file_and_readme_quotes_them(shipped):
     """The recorded full-budget benchmark is of the shipped file (its loss and its budget,
-    so a re-installed file makes it stale), no baseline in it scores lower on more
-    evaluations, and the README quotes its losses (3 decimals, or 2 above 100)."""
+    so a re-installed file makes it stale), whether a baseline in it scores lower is what
+    the README says (it says "beats the shipped file" for the robot position PID only), and
+    the README quotes its losses (3 decimals, 2 above 100, 4 significant digits below 0.01)."""
     import json
 
-    out = json.loads((BASELINES / FULL_BUDGET[shipped]).read_text())[0]
+    name, beaten = FULL_BUDGET[shipped]
+    out = json.loads((BASELINES / name).read_text())[0]
     meta = _meta(shipped)
     tuner, *baselines = out["rows"]
     assert tuner["loss64"] == pytest.approx(meta["criterion"]["loss"], rel=1e-12)
@@ -121,8 +124,11 @@ def test_full_budget_baselines_ran_against_the_shipped_file_and_readme_quotes_th
     assert tuner["evaluations"] == used // out["variants"]
     text = README[README.index("At the shipped searches' own budget"):]
     text = text[:text.index("The robot position files still come")].replace("\n", " ")
+    assert any(r["loss64"] < tuner["loss64"] for r in baselines) == beaten
+    if beaten:
+        assert "On the robot position PID the CMA-ES baseline beats the shipped file" in text
     for row in (tuner, *baselines):
         assert row["evaluations"] <= tuner["evaluations"]
-        assert row["loss64"] >= tuner["loss64"], row["method"]
-        shown = f"{row['loss64']:.{2 if row['loss64'] > 100 else 3}f}"
+        loss = row["loss64"]
+        shown = f"{loss:.4g}" if loss < 0.01 else f"{loss:.{2 if loss > 100 else 3}f}"
         assert shown in text, (row["method"], shown)
