@@ -104,6 +104,7 @@ FULL_BUDGET = {  # shipped file -> (the baselines benchmark at its search's own 
     "tuned_pid_robot_velocity.toml": ("tuning_baselines_robot_velocity_pid_full_cmaes.json", False),
     "tuned_mpc_robot_velocity.toml": ("tuning_baselines_robot_velocity_mpc_full_cmaes.json", False),
     "tuned_pid_robot_position.toml": ("tuning_baselines_robot_position_pid_full_cmaes.json", True),
+    "tuned_mpc_robot_position.toml": ("tuning_baselines_robot_position_mpc_full_cmaes.json", False),
 }
 
 
@@ -112,7 +113,7 @@ def test_full_budget_baselines_ran_against_the_shipped_file_and_readme_quotes_th
     """The recorded full-budget benchmark is of the shipped file (its loss and its budget,
     so a re-installed file makes it stale), whether a baseline in it scores lower is what
     the README says (it says "beats the shipped file" for the robot position PID only), and
-    the README quotes its losses (3 decimals, 2 above 100, 4 significant digits below 0.01)."""
+    the README quotes its losses (3 decimals, 2 above 100; 5 significant digits below 1, 4 below 0.01)."""
     import json
 
     name, beaten = FULL_BUDGET[shipped]
@@ -130,5 +131,6 @@ def test_full_budget_baselines_ran_against_the_shipped_file_and_readme_quotes_th
     for row in (tuner, *baselines):
         assert row["evaluations"] <= tuner["evaluations"]
         loss = row["loss64"]
-        shown = f"{loss:.4g}" if loss < 0.01 else f"{loss:.{2 if loss > 100 else 3}f}"
+        shown = (f"{loss:.4g}" if loss < 0.01 else f"{loss:.5g}" if loss < 1
+                 else f"{loss:.{2 if loss > 100 else 3}f}")
         assert shown in text, (row["method"], shown)
