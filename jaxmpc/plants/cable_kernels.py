@@ -134,11 +134,17 @@ def accelerations(p, position, R, v, w, torque, gyroscopic: int):
     return xdd, K, thetadot, kdx
 
 
+def _thetaddot(xdd, K, kdx) -> list:
+    """Pulley accelerations thetaddot = K xddot + Kdot xdot (list of 6) [rad/s^2] of an
+    `accelerations` evaluation."""
+    return [dot(K[i], xdd) + kdx[i] for i in range(N)]
+
+
 def _tensions(p, torque, xdd, K, thetadot, kdx):
     """Cable tensions (6,) [N] of an `accelerations` evaluation (its outputs after
-    torque), from each pulley's balance I_p thetaddot = tau + r t - K_nu thetadot
-    with thetaddot = K xddot + Kdot xdot."""
-    return pack([(_axis(p.pulley_inertia, i) * (dot(K[i], xdd) + kdx[i])
+    torque), from each pulley's balance I_p thetaddot = tau + r t - K_nu thetadot."""
+    thetaddot = _thetaddot(xdd, K, kdx)
+    return pack([(_axis(p.pulley_inertia, i) * thetaddot[i]
                   + _axis(p.viscous_friction, i) * thetadot[i] - torque[i])
                  / _axis(p.pulley_radius, i) for i in range(N)])
 
@@ -253,19 +259,22 @@ def joints(p, position, quat, velocity, omega):
     return pack([g.rho[i] / g.r[i] for i in range(N)]), pack(thetadot)
 
 
+def _evaluate(p, position, quat, velocity, omega, torque, gyroscopic):
+    """`accelerations` of a plant state and torques given as arrays."""
+    return accelerations(p, unpack(position, 3), rotation(unpack(quat, 4)),
+                         unpack(velocity, 3), unpack(omega, 3), unpack(torque, N), gyroscopic)
+
+
 def cable_tensions(p, position, quat, velocity, omega, torque, gyroscopic):
     """Cable tensions (6,) [N] under torques (6,) [N m] (arrays); positive = taut."""
-    return _tensions(p, unpack(torque, N), *accelerations(
-        p, unpack(position, 3), rotation(unpack(quat, 4)), unpack(velocity, 3),
-        unpack(omega, 3), unpack(torque, N), gyroscopic))
+    return _tensions(p, unpack(torque, N),
+                     *_evaluate(p, position, quat, velocity, omega, torque, gyroscopic))
 
 
 def joint_accelerations(p, position, quat, velocity, omega, torque, gyroscopic):
     """(thetaddot (6,) [rad/s^2], thetadot (6,) [rad/s]) under torques (6,) [N m]."""
-    xdd, K, thetadot, kdx = accelerations(
-        p, unpack(position, 3), rotation(unpack(quat, 4)), unpack(velocity, 3),
-        unpack(omega, 3), unpack(torque, N), gyroscopic)
-    return pack([dot(K[i], xdd) + kdx[i] for i in range(N)]), pack(thetadot)
+    xdd, K, thetadot, kdx = _evaluate(p, position, quat, velocity, omega, torque, gyroscopic)
+    return pack(_thetaddot(xdd, K, kdx)), pack(thetadot)
 
 
 def forward_kinematics(p, theta, position_guess, quat_guess, iterations: int):
