@@ -35,7 +35,8 @@ from jaxmpc.core import linalg
 
 N = cable_robot.N_CABLES
 # Layout of the flat controller state (float vector):
-#   [0:3] pose estimate position [m], [3:7] quaternion, [7:13] last encoder
+#   [0:3] the FK's warm start position [m], [3:7] quaternion (the last estimate
+#   advanced by its twist: `cable_robot.model_from_joints`), [7:13] last encoder
 #   angles [rad], [13:19] last current u [A], [19:25] predicted theta [rad].
 STATE_SIZE = 25
 
@@ -52,11 +53,7 @@ def position_step_fn(p: cable_robot.CableRobotParams, Hp, Ts: float | None = Non
     array FK and model terms: fewest XLA ops, the lowest latency for ONE robot)
     or "unrolled" (the scalar kernels: fastest batched, slower alone).
     """
-    if impl == "array":
-        fk, terms = cable_robot.forward_kinematics_reference, cable_robot.terms_reference
-    elif impl == "unrolled":
-        fk, terms = cable_robot.forward_kinematics, cable_robot.terms
-    else:
+    if impl not in ("array", "unrolled"):
         raise ValueError(f"impl: got {impl!r}; expected 'array' or 'unrolled'")
     Ts = float(1.0 / p.servo_rate_hz) if Ts is None else float(Ts)
     K_tau = p.torque_constant * jnp.ones(N, jnp.result_type(p.mass))
@@ -67,8 +64,8 @@ def position_step_fn(p: cable_robot.CableRobotParams, Hp, Ts: float | None = Non
                                            state[19:25])
         theta, r, dr = inputs[0:6], inputs[6:12], inputs[12:18]
         theta_dot = (theta - last) / Ts
-        pos, quat, _ = fk(p, theta, pos, quat, fk_iterations)
-        M, h = terms(p, pos, quat, theta_dot)
+        M, h, (pos, quat), _ = cable_robot.model_from_joints(
+            p, theta, theta_dot, (pos, quat), Ts, fk_iterations, reference=impl == "array")
         d = theta - y_pred
         u = mpc.position_control(M, h, K, theta, theta_dot, r, dr, d, Hp, Ts)
         u = jnp.clip(u, -p.current_limit, p.current_limit)

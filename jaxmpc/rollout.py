@@ -248,8 +248,9 @@ class LoopState(NamedTuple):
 
     Attributes:
       plant: the plant's state; encoder: sensors.EncoderState; ctrl: the
-      controller's state; pose: the robot's FK estimate (position, quat), or ()
-      for the pendulum; u_prev: (n,) the last current [A].
+      controller's state; pose: the robot's FK warm start (position, quat): the
+      last estimate advanced by its twist over Ts, or () for the pendulum;
+      u_prev: (n,) the last current [A].
     """
 
     plant: Any
@@ -300,7 +301,7 @@ def loop_step(cfg: LoopConfig, sc: Scenario, plant: Plant, controller: control.C
     q_m, qd_m, encoder = sensors.measure(state.encoder, reading, cfg.Ts)
     if controller.needs_model:
         M, h, pose, residual = cfg.kind.model_terms(sc.model, q_m, qd_m, state.pose,
-                                                    cfg.fk_iterations)
+                                                    cfg.fk_iterations, cfg.Ts)
     else:
         M, h = jnp.zeros((n, n), dtype), jnp.zeros(n, dtype)
         pose, residual = state.pose, jnp.zeros((), dtype)

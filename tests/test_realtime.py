@@ -41,13 +41,28 @@ def test_aot_step_drives_the_plant_like_rollout(x64, impl):
         u, state = step(state, jnp.concatenate([theta, r, dr]))
         us.append(np.asarray(u))
         x = plant_step(x, u)
-    # 1e-8 A of ~1 A: FK residuals (~1e-11 rad after 2 iterations) and the array vs
-    # scalar-kernel round-off, amplified by the law's 1/T_s^2 gains over 150 steps.
+    # 1e-8 A of ~1 A: the array vs scalar-kernel round-off (both run the same Newton
+    # step from the same warm start), amplified by the law's 1/T_s^2 gains over 150 steps.
     np.testing.assert_allclose(np.array(us), np.asarray(traces.u), rtol=0, atol=1e-8)
 
 
 def test_default_fk_iterations_is_the_measured_choice():
-    assert ro.LoopConfig().fk_iterations == cable_robot.CLOSED_LOOP_FK_ITERATIONS == 2
+    assert ro.LoopConfig().fk_iterations == cable_robot.CLOSED_LOOP_FK_ITERATIONS == 1
+
+
+def test_one_newton_step_from_the_advanced_pose_meets_the_count_budget(x64):
+    """CLOSED_LOOP_FK_ITERATIONS' measurement: on the paper's move (quantised, 3 s), one
+    Newton step from the advanced warm start leaves the joint residual under 1e-3 of an
+    encoder count, and the loop's sse is that of 3 iterations to 1e-6 (measured 2e-7:
+    the residual moves the model terms by about 1e-7 of themselves)."""
+    cfg = ro.LoopConfig(plant="cable_robot", task="position", controller="mpc", duration=3.0)
+    sc = ro.default_scenario(cfg)
+    run = lambda c: jax.jit(lambda s: ro.rollout(c, s))(sc)  # noqa: E731
+    one, three = run(cfg), run(cfg.replace(fk_iterations=3))
+    count = 2 * np.pi / float(sc.plant.encoder_counts_per_rev)
+    assert float(one.max_fk_residual) < 1e-3 * count
+    assert float(three.max_fk_residual) < 1e-12
+    np.testing.assert_allclose(float(one.sse), float(three.sse), rtol=1e-6)
 
 
 def test_bad_impl_is_refused_by_name():

@@ -300,7 +300,8 @@ def forward_kinematics(p, theta, position_guess, quat_guess, iterations: int):
 
 
 def terms(p, position, quat, theta_dot):
-    """The model (M (6, 6) [kg m^2], h_N (6,) [N m]) of eqs. (52)-(55).
+    """The model (M (6, 6) [kg m^2], h_N (6,) [N m]) of eqs. (52)-(55), and the
+    twist J thetadot (6,) [m/s, rad/s] it is built on.
 
     J = A^-1 B = (A^T A)^-1 A^T diag(rr), one Cholesky factor for all seven
     right-hand sides (six columns of J and the twist); Jdot thetadot =
@@ -330,4 +331,4 @@ def terms(p, position, quat, theta_dot):
         M[j][j] = M[j][j] + _axis(p.pulley_inertia, j)
     h = [total(Jc[j][a] * Me_acc[a] for a in range(N)) + _axis(p.viscous_friction, j) * td[j]
          for j in range(N)]
-    return symmetric_array(M), pack(h)
+    return symmetric_array(M), pack(h), pack(twist)

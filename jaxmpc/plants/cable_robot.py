@@ -154,11 +154,13 @@ def jacobian(p: CableRobotParams, position, quat) -> jax.Array:
 
 
 # Newton iterations of the FK inside a closed loop, warm-started from the last period's
-# pose. Measured on the paper's move (float64, position MPC, 3 s): the joint-angle
-# residual is 9.7e-5 rad after 1, 6.3e-11 rad after 2 and 2.8e-14 rad after 3 iterations,
-# against an encoder count of 7.7e-4 rad; the sse agrees to 1e-9 between 2 and 3. So 2
-# (the third costs 0.17 us per variant-step and buys nothing measurable).
-CLOSED_LOOP_FK_ITERATIONS = 2
+# estimate advanced by its twist over the period (`model_from_joints`). Measured on the
+# paper's move (float64, position MPC, 3 s, quantised encoders): the joint-angle residual
+# is 5.8e-7 rad after 1 iteration and 4.3e-14 rad after 2, against an encoder count of
+# 7.7e-4 rad (1 iteration: 7.5e-4 counts, inside the 1e-3-count budget the integrator is
+# chosen by); the sse agrees to 2e-7 with 2 iterations. (From the last estimate itself,
+# not advanced, it is 9.7e-5 rad after 1 and 6.3e-11 rad after 2.) So 1.
+CLOSED_LOOP_FK_ITERATIONS = 1
 
 
 def forward_kinematics(
@@ -211,7 +213,7 @@ def _terms_kernel(p, position, quat, theta_dot):
 
 @_terms_kernel.defjvp
 def _terms_kernel_jvp(primals, tangents):
-    _, tangent = jax.jvp(terms_reference, primals, tangents)
+    _, tangent = jax.jvp(functools.partial(terms_reference, twist=True), primals, tangents)
     return _terms_kernel(*primals), tangent
 
 
@@ -255,31 +257,64 @@ def _kdot_xdot(p, position, quat, twist) -> tuple[jax.Array, jax.Array]:
     return K, linalg.matvec(K_dot, twist)
 
 
-def terms(p: CableRobotParams, position, quat, theta_dot) -> tuple[jax.Array, jax.Array]:
+def terms(p: CableRobotParams, position, quat, theta_dot, twist: bool = False):
     """The joint-space model (M, h_N) of eqs. (52)-(55) at a pose.
 
     Args:
       position: (3,) [m]; quat: (4,); theta_dot: (6,) pulley rates [rad/s].
+      twist: also return the twist J theta_dot the model is built on.
     Returns:
-      M (6, 6) [kg m^2] and h_N (6,) [N m].
+      M (6, 6) [kg m^2] and h_N (6,) [N m] (and the twist (6,) [m/s, rad/s]).
     """
     # Unrolled, with Kdot xdot in closed form; `terms_reference` is the
     # array/jvp version it is tested against (and differentiated through: `_terms_kernel`).
-    return _terms_kernel(p, position, quat, theta_dot)
+    out = _terms_kernel(p, position, quat, theta_dot)
+    return out if twist else out[:2]
 
 
-def terms_reference(p: CableRobotParams, position, quat, theta_dot):
+def terms_reference(p: CableRobotParams, position, quat, theta_dot, twist: bool = False):
     """`terms` with jnp arrays and Kdot from `jax.jvp` (the test oracle)."""
     J = jacobian(p, position, quat)
-    twist = linalg.matvec(J, theta_dot)
-    _, kdot_xdot = _kdot_xdot(p, position, quat, twist)
+    xdot = linalg.matvec(J, theta_dot)
+    _, kdot_xdot = _kdot_xdot(p, position, quat, xdot)
     jdot_thetadot = -linalg.matvec(J, kdot_xdot)
     Me = spatial_inertia(p, quat)
     JtMe = linalg.matmul(J.T, Me)
     M = linalg.matmul(JtMe, J) + jnp.diag(p.pulley_inertia * jnp.ones(N_CABLES, J.dtype))
     h_n = (linalg.matvec(JtMe, jdot_thetadot + _gravity_twist(p, J.dtype))
            + p.viscous_friction * theta_dot)
-    return M, h_n
+    return (M, h_n, xdot) if twist else (M, h_n)
+
+
+def advance_pose(position, quat, twist, dt):
+    """The pose after dt [s] at a constant twist (6,) [m/s, rad/s] (world axes):
+    (position + dt cdot (3,), exp(dt omega) q (4,), renormalised)."""
+    return (position + dt * twist[:3],
+            quat_normalize(quat_multiply(quat_exp(dt * twist[3:]), quat)))
+
+
+def model_from_joints(p: CableRobotParams, theta, theta_dot, guess, Ts,
+                      iterations: int = CLOSED_LOOP_FK_ITERATIONS, reference: bool = False):
+    """What a model-based controller computes from the measured joints each period.
+
+    The FK pose from the warm start `guess` (`iterations` Newton steps), the model
+    terms (M, h_N) at that pose, and the next period's warm start: the pose advanced
+    by its twist J theta_dot over Ts (a second-order predictor: one Newton step from it
+    lands where two from the unadvanced pose do; CLOSED_LOOP_FK_ITERATIONS).
+
+    Args:
+      theta, theta_dot: (6,) measured pulley angles [rad] and rates [rad/s].
+      guess: (position (3,) [m], quat (4,)), this period's warm start.
+      Ts: the control period [s]; reference: use the array versions
+        (`forward_kinematics_reference`, `terms_reference`) instead of the kernels.
+    Returns:
+      (M (6, 6), h_N (6,), next guess (position, quat), FK residual () [rad]).
+    """
+    fk, model = ((forward_kinematics_reference, terms_reference) if reference
+                 else (forward_kinematics, terms))
+    position, quat, residual = fk(p, theta, guess[0], guess[1], iterations)
+    M, h, xdot = model(p, position, quat, theta_dot, twist=True)
+    return M, h, advance_pose(position, quat, xdot, Ts), residual
 
 
 def mass_matrix(p: CableRobotParams, position, quat) -> jax.Array:
@@ -419,6 +454,7 @@ def energy(p: CableRobotParams, state: CableRobotState) -> jax.Array:
 
 
 __all__ = [
+    "advance_pose",
     "CableRobotParams",
     "CLOSED_LOOP_FK_ITERATIONS",
     "CableRobotState",
@@ -439,6 +475,7 @@ __all__ = [
     "jacobian",
     "joint_accelerations",
     "joints",
+    "model_from_joints",
     "mass_matrix",
     "spatial_inertia",
     "step",

@@ -46,8 +46,9 @@ class PlantKind(NamedTuple):
         rest at the start [A].
       initial_pose: (reference, dtype) -> the first pose estimate (robot:
         (position (3,), quat (4,)); pendulum: ()).
-      model_terms: (model params, q (n,), qd (n,), pose, fk_iterations) ->
-        (M (n, n), h_N (n,), new pose, FK residual () [rad]).
+      model_terms: (model params, q (n,), qd (n,), pose, fk_iterations, Ts) ->
+        (M (n, n), h_N (n,), next pose, FK residual () [rad]); the robot's pose is
+        the FK's warm start (`cable_robot.model_from_joints`).
       add_payload: (params, mass [kg], inertia [kg m^2]) -> params with the payload.
       relative_fields: {axis suffix: parameter attribute} that a relative
         model/plant error may scale (e.g. "inertia" -> "inertia_diag").
@@ -86,8 +87,8 @@ def _pendulum_payload(p: pendulum.PendulumParams, mass, inertia) -> pendulum.Pen
         inertia_pivot=p.inertia_pivot + inertia + mass * L * L)
 
 
-def _pendulum_terms(model, q, qd, pose, fk_iterations):
-    del fk_iterations
+def _pendulum_terms(model, q, qd, pose, fk_iterations, Ts):
+    del fk_iterations, Ts
     M, h = pendulum.terms(model, q, qd)
     return M, h, pose, jnp.zeros((), q.dtype)
 
@@ -116,11 +117,8 @@ PENDULUM = PlantKind(
 # -------------------------------------------------------------- cable robot
 
 
-def _robot_terms(model, q, qd, pose, fk_iterations):
-    position, quat, residual = cable_robot.forward_kinematics(
-        model, q, pose[0], pose[1], iterations=fk_iterations)
-    M, h = cable_robot.terms(model, position, quat, qd)
-    return M, h, (position, quat), residual
+def _robot_terms(model, q, qd, pose, fk_iterations, Ts):
+    return cable_robot.model_from_joints(model, q, qd, pose, Ts, fk_iterations)
 
 
 def _robot_hold(p: cable_robot.CableRobotParams, traj) -> jax.Array:

@@ -45,10 +45,10 @@ def control_step_functions(gains_pos: dict | None = None, Hp_vel: float = 11.0,
     Returns {name: (fn, args)} for "pid", "pd", "velocity_mpc" and
     "position_mpc". Each fn is jitted and takes only what changes every step:
     the controller state, the measured joints (q, qd) (6,), the reference
-    sample(s) and, for the MPC, the last pose estimate. The robot model, the
+    sample(s) and, for the MPC, the FK warm start. The robot model, the
     gains and H_p are constants of the compiled step, as on a deployed
     controller. The MPC steps run forward kinematics (`fk_iterations` Newton
-    iterations warm-started from the last pose), the model terms (M, h_N) and
+    iterations from the warm start), the model terms (M, h_N) and
     the law with its disturbance update; the PID and PD steps run
     `pid.update` (PD: Ki = 0). The state is a mid-move sample of the paper's
     trajectory, 1 mrad off the reference.
@@ -88,11 +88,9 @@ def control_step_functions(gains_pos: dict | None = None, Hp_vel: float = 11.0,
                                    p.current_limit, Ts)
 
         def mpc_step(state, pose, q_m, qd_m, target, c=c):
-            position, quat_est, _ = cable_robot.forward_kinematics(
-                p, q_m, pose[0], pose[1], iterations=fk_iterations)
-            M, h = cable_robot.terms(p, position, quat_est, qd_m)
+            M, h, pose, _ = cable_robot.model_from_joints(p, q_m, qd_m, pose, Ts, fk_iterations)
             u, state = c.update(state, control.Observation(q_m, qd_m, M, h), target)
-            return u, state, (position, quat_est)
+            return u, state, pose
 
         state = c.init(control.Observation(q, qd, *zeros_terms), u_hold)
         out[name] = (mpc_step, (state, pose, q, qd, target))
