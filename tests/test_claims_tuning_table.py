@@ -57,7 +57,7 @@ def test_readme_tuning_table_is_the_shipped_files(label):
 
 
 def test_readme_pid_edges_on_the_robot_follow_from_the_files():
-    """'the PID wins both tasks, by 7.2x in position and by 7.1 % in velocity'."""
+    """'the PID wins both tasks, by 8.3x in position and by 5.8 % in velocity'."""
     loss = {k: _meta(v)["criterion"]["loss"] for k, v in ROWS.items()}
     position = loss["robot position, MPC"] / loss["robot position, PID"]
     velocity = 100 * (loss["robot velocity, MPC"] / loss["robot velocity, PID"] - 1)
@@ -103,7 +103,7 @@ def test_readme_robot_velocity_baselines_are_the_benchmarks_numbers():
 FULL_BUDGET = {  # shipped file -> (the baselines benchmark at its search's own budget, beaten)
     "tuned_pid_robot_velocity.toml": ("tuning_baselines_robot_velocity_pid_full_cmaes.json", False),
     "tuned_mpc_robot_velocity.toml": ("tuning_baselines_robot_velocity_mpc_full_cmaes.json", False),
-    "tuned_pid_robot_position.toml": ("tuning_baselines_robot_position_pid_full_cmaes.json", True),
+    "tuned_pid_robot_position.toml": ("tuning_baselines_robot_position_pid_full_cmaes.json", False),
     "tuned_mpc_robot_position.toml": ("tuning_baselines_robot_position_mpc_full_cmaes.json", False),
 }
 
@@ -112,7 +112,8 @@ FULL_BUDGET = {  # shipped file -> (the baselines benchmark at its search's own 
 def test_full_budget_baselines_ran_against_the_shipped_file_and_readme_quotes_them(shipped):
     """The recorded full-budget benchmark is of the shipped file (its loss and its budget,
     so a re-installed file makes it stale), whether a baseline in it scores lower is what
-    the README says (it says "beats the shipped file" for the robot position PID only), and
+    the README says (a beaten file must be named: "the CMA-ES baseline beats the shipped
+    file"; none is since the position PID's fifth search, 2026-12-20), and
     the README quotes its losses (3 decimals, 2 above 100; 5 significant digits below 1, 4 below 0.01)."""
     import json
 
@@ -124,10 +125,11 @@ def test_full_budget_baselines_ran_against_the_shipped_file_and_readme_quotes_th
     used = meta["budget"]["rollouts"] + meta["budget"]["gradient_evaluations"]
     assert tuner["evaluations"] == used // out["variants"]
     text = README[README.index("At the shipped searches' own budget"):]
-    text = text[:text.index("The robot position files still come")].replace("\n", " ")
+    text = text[:text.index("The position PID file is new")].replace("\n", " ")
     assert any(r["loss64"] < tuner["loss64"] for r in baselines) == beaten
     if beaten:
-        assert "On the robot position PID the CMA-ES baseline beats the shipped file" in text
+        assert "the CMA-ES baseline beats the shipped file" in text
+    assert "the tuner is best on all four" in text or beaten
     for row in (tuner, *baselines):
         assert row["evaluations"] <= tuner["evaluations"]
         loss = row["loss64"]
