@@ -228,7 +228,7 @@ def _interleaved(s, rounds: int = 40, per_round: int = 100):
     cands = [("old path (array FK x4 + terms), jit", jax.jit(old), args),
              ("unrolled kernels (FK x4 + terms), jit", jax.jit(new), args),
              ("old path, AOT compiled", jax.jit(old).lower(*args).compile(), args)]
-    for impl, it in (("array", 4), ("array", 3), ("array", 2), ("unrolled", 3)):
+    for impl, it in (("array", 4), ("array", 3), ("array", 2), ("array", 1), ("unrolled", 3)):
         step, state = realtime.compiled_position_step(p, HP_POS, s["pos"], fk_iterations=it,
                                                       impl=impl)
         cands.append((f"realtime.compiled_position_step {impl} FK x{it}", step, (state, inputs)))
