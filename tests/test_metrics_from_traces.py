@@ -125,10 +125,9 @@ def _fk_residuals(cfg, sc, q_meas):
             q, q_last = q_pair
             position, quat, res = cable_robot.forward_kinematics(
                 model, q, pose[0], pose[1], iterations=cfg.fk_iterations)
+            # the twist from the array Jacobian, not from the kernel `terms` the loop uses
             twist = cable_robot.jacobian(model, position, quat) @ ((q - q_last) / cfg.Ts)
-            rotation = cable_robot.quat_exp(cfg.Ts * twist[3:])
-            quat = cable_robot.quat_normalize(cable_robot.quat_multiply(rotation, quat))
-            return (position + cfg.Ts * twist[:3], quat), res
+            return cable_robot.advance_pose(position, quat, twist, cfg.Ts), res
 
         pairs = (qs, jnp.concatenate([qs[:1], qs[:-1]]))
         return jax.lax.scan(f, (start, jnp.array([1.0, 0.0, 0.0, 0.0])), pairs)[1]
@@ -216,8 +215,8 @@ def test_metrics_equal_numpy_recomputation_from_traces(name):
 
 # The same short runs, pinned (float64, fast-compiled, explicit gains above;
 # recorded from this code; the robot MPC rows re-recorded when the FK's warm start
-# became the advanced pose, 1 Newton step: they moved by <= 3e-7). A float64 run is deterministic on one platform;
-# another XLA may reassociate sums (~1e-15 relative), which moves the metrics
+# became the advanced pose, 1 Newton step: they moved by <= 3e-7). A float64 run is
+# deterministic on one platform; another XLA may reassociate sums (~1e-15 relative), which moves the metrics
 # by as little unless it flips an encoder count (a reading within ~1e-15 of
 # a quantisation boundary), so 1e-9 is both loose enough and a real pin:
 # any change to a plant, law, sensor or metric moves these far more.
@@ -227,7 +226,7 @@ GOLDEN = {
     'pendulum_velocity_mpc': dict(rms_error=0.6979049237389866, max_error=2.858190901861996, sse=85.23747445134612, overshoot=0.024023381327920923, settling_time=0.013999999999999985, rms_current=2.6664640386174425, rms_du=1.1025242034991338, min_tension=math.inf, diverged=False),
     'pendulum_velocity_pid': dict(rms_error=0.7551919563139808, max_error=2.9620242840565885, sse=99.80510590423405, overshoot=0.26497249019537383, settling_time=0.017999999999999988, rms_current=2.4636681240765834, rms_du=0.7268197285100478, min_tension=math.inf, diverged=False),
     'pendulum_velocity_diverged': dict(rms_error=0.6049423317420464, max_error=2.0, sse=18.297761236675203, overshoot=0.0, settling_time=0.14999999999999997, rms_current=2.52452168807452, rms_du=1.3018036889757358, min_tension=math.inf, diverged=True),
-'robot_velocity_mpc': dict(rms_error=0.4309468147618055, max_error=0.7720564249018969, sse=166.98756034424156, overshoot=0.06509585618954232, settling_time=0.09999999999999998, rms_current=0.8085816501546478, rms_du=0.4620683919606731, min_tension=-0.44663359608035097, diverged=False),
+    'robot_velocity_mpc': dict(rms_error=0.4309468147618055, max_error=0.7720564249018969, sse=166.98756034424156, overshoot=0.06509585618954232, settling_time=0.09999999999999998, rms_current=0.8085816501546478, rms_du=0.4620683919606731, min_tension=-0.44663359608035097, diverged=False),
     'robot_position_mpc': dict(rms_error=0.007642546732257631, max_error=0.01314059654791322, sse=0.05225255969912744, overshoot=0.009862433164983031, settling_time=0.09999999999999998, rms_current=0.774401587302244, rms_du=0.27123403630640835, min_tension=0.4120574863836378, diverged=False),
     'robot_position_pid': dict(rms_error=0.0429839281050486, max_error=0.07262027456255282, sse=1.6613465965471952, overshoot=0.05042673133416997, settling_time=0.09999999999999998, rms_current=0.7532474176555222, rms_du=0.14784149724198767, min_tension=0.7536529028464976, diverged=False),
 }
