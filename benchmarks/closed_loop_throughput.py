@@ -50,7 +50,7 @@ def main() -> None:
     for plant, backend in runs:
         task = "velocity" if plant == "pendulum" else "position"
         cfg = ro.LoopConfig(plant=plant, task=task, controller="mpc", duration=args.duration,
-                            backend=backend)
+                            backend=backend, sensor_noise=False)  # noise-free variants
         run = jax.jit(jax.vmap(partial(ro.rollout, cfg)))
         for n in args.batches:
             try:

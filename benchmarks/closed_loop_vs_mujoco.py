@@ -85,8 +85,9 @@ def mujoco_runner(n: int, periods: int, threads: int):
 def jax_runner(n: int, periods: int):
     """(a function that runs the JAX closed loop once, its variant-steps): the batch
     sharded over every device of JAX's default backend."""
+    # No sensor noise (MuJoCo's side has no sensors): the loop draws none.
     cfg = ro.LoopConfig(plant="cable_robot", task="position", controller="mpc",
-                        duration=periods * 2e-3)
+                        duration=periods * 2e-3, sensor_noise=False)
     mesh = jax.sharding.Mesh(np.asarray(jax.devices()), ("variants",))
     sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("variants"))
     sc = jax.device_put(batched_scenario(ro.default_scenario(cfg), n), sharding)

@@ -235,8 +235,10 @@ def load_spec(path) -> CompareSpec:
 
 def base_cfg(spec: CompareSpec, family: str) -> ro.LoopConfig:
     c = spec.compare
+    sets = [spec.nominal] + ([] if spec.distribution is None else [spec.distribution])
     return ro.LoopConfig(plant=c["plant"], task=c["task"], controller=family,
-                         duration=float(c["duration"]), quantize=c["quantize"])
+                         duration=float(c["duration"]), quantize=c["quantize"],
+                         sensor_noise=any(vs.has_noise for vs in sets))
 
 
 # ------------------------------------------------------------------ screening

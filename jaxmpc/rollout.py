@@ -53,6 +53,11 @@ class LoopConfig:
         general solver's masking) [steps].
       derivative, anti_windup: see `jaxmpc.pid`.
       quantize: quantise the encoders.
+      sensor_noise: draw the encoders' Gaussian noise (sc.sensor.noise_std) each
+        period. False skips the per-step PRNG split and draw (about 5 % of a robot
+        period) and reads noise-free encoders; the spec-driven commands set it from
+        their variants (`VariantSpec.has_noise`), and the batch builders refuse a
+        noisy variant set under False.
       fk_iterations: Newton iterations of the robot's forward kinematics per period
         (default `cable_robot.CLOSED_LOOP_FK_ITERATIONS`, where the choice is measured).
       error_bound: |tracking error| past which a run counts as diverged
@@ -80,6 +85,7 @@ class LoopConfig:
     derivative: str = "measurement"
     anti_windup: str = "clamp"
     quantize: bool = True
+    sensor_noise: bool = True
     fk_iterations: int = CLOSED_LOOP_FK_ITERATIONS
     error_bound: float | None = None
     settle_band: float | None = None
@@ -153,7 +159,7 @@ class Scenario(NamedTuple):
       mpc: control.MPCParams (used when cfg.controller == "mpc").
       pid: pid.PIDGains (used when cfg.controller == "pid").
       sensor: SensorParams.
-      key: PRNG key for the sensor noise.
+      key: PRNG key for the sensor noise (unused under cfg.sensor_noise = False).
     """
 
     plant: Any
@@ -362,7 +368,8 @@ def rollout(cfg: LoopConfig, scenario: Scenario) -> Metrics:
 
     def body(carry, k):
         c, st = carry
-        key, sub = jax.random.split(c.key)
+        # Without noise the key is never split: a split and a draw per step cost ~5 %.
+        key, sub = jax.random.split(c.key) if cfg.sensor_noise else (c.key, None)
         nxt, sig = loop_step(cfg, sc, plant, controller, c.loop, target_at(cfg, ref, k), sub)
         y = sig["theta_dot"] if velocity else sig["theta"]
         r = ref.vel[k] if velocity else ref.pos[k]

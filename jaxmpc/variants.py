@@ -124,6 +124,14 @@ class VariantSpec:
         return [a for a in list(self.grid) + list(self.random) if a not in STATIC_AXES]
 
     @property
+    def has_noise(self) -> bool:
+        """True if some variant's sensor.noise_std may be nonzero (the loop must
+        then draw noise: `LoopConfig.sensor_noise`)."""
+        if "sensor.noise_std" in self.random:
+            return True
+        return any(float(v) != 0 for v in self.grid.get("sensor.noise_std", ()))
+
+    @property
     def n_variants(self) -> int:
         return math.prod(len(v) for v in self.grid.values()) * self.samples
 
@@ -326,6 +334,17 @@ def apply(plant: str, base: Scenario, values: Mapping[str, Any], seed: int = 0) 
                                                               base.mpc.Hp.dtype)))
 
 
+def check_sensor_noise(spec: VariantSpec, sensor_noise: bool, base: Scenario | None = None
+                       ) -> None:
+    """ValueError when `spec` (or the `base` scenario its variants start from) sets
+    sensor noise that a loop with `sensor_noise` False (`LoopConfig.sensor_noise`)
+    would silently skip."""
+    noisy = spec.has_noise or (base is not None and bool(np.any(np.asarray(base.sensor.noise_std))))
+    if noisy and not sensor_noise:
+        raise ValueError("sensor_noise: got False, but the variants set sensor.noise_std; "
+                         "expected True (the loop must draw their noise)")
+
+
 def scenario_batch(spec: VariantSpec, base: Scenario, rows: np.ndarray | None = None
                    ) -> tuple[Scenario, dict[str, np.ndarray]]:
     """(Scenario with a leading axis over `rows` (default: all), their axis values)
@@ -339,5 +358,5 @@ def scenario_batch(spec: VariantSpec, base: Scenario, rows: np.ndarray | None = 
 
 
 __all__ = ["DISTRIBUTIONS", "Distribution", "RELATIVE_RANGE", "SPECIAL_RANGES", "STATIC_AXES",
-           "VariantSpec", "apply", "axis_range", "geometry_pattern", "parameter_names", "parse",
-           "scenario_batch", "schema", "with_payload"]
+           "VariantSpec", "apply", "axis_range", "check_sensor_noise", "geometry_pattern",
+           "parameter_names", "parse", "scenario_batch", "schema", "with_payload"]

@@ -81,7 +81,8 @@ def loop_config(spec: ExperimentSpec, controller: str, duration: float, **modes)
     return ro.LoopConfig(
         plant=spec.plant, task=spec.task, controller=controller, duration=duration, Ts=spec.Ts,
         predictor=spec.predictor, quantize=spec.quantize, settle_band=spec.settle_band,
-        traces=True, **{**spec_modes, **modes})
+        traces=True, sensor_noise=float(spec.variant.get("sensor.noise_std", 0.0)) != 0,
+        **{**spec_modes, **modes})
 
 
 def scenario(spec: ExperimentSpec, cfg: ro.LoopConfig, mpc: dict | None = None) -> ro.Scenario:

@@ -108,7 +108,9 @@ def validate(spec: sweep.SweepSpec, scfg: StabilityConfig = StabilityConfig(),
             key = group_key(job, quantize)
             if key not in fns:
                 cfg = sweep.loop_config(spec, job.controller, job.static, quantize=bool(quantize),
-                                        traces=True, error_bound=bound).replace(duration=duration)
+                                        traces=True, error_bound=bound,
+                                        sensor_noise=spec.variants.has_noise or vcfg.noise_std > 0,
+                                        ).replace(duration=duration)
                 base = sweep.base_scenario(spec, cfg)
 
                 def one(v, cfg=cfg, base=base):

@@ -173,7 +173,8 @@ def loop_config(spec: SweepSpec, controller: str, static: dict | None = None,
     rate = float(static.pop("servo_rate_hz", 500.0))
     return ro.LoopConfig(plant=spec.plant, task=spec.task, controller=controller,
                          duration=spec.duration, Ts=1.0 / rate, backend=spec.backend,
-                         **{**spec.loop, **static, **changes})
+                         **{"sensor_noise": spec.variants.has_noise, **spec.loop, **static,
+                            **changes})
 
 
 def base_scenario(spec: SweepSpec, cfg: ro.LoopConfig) -> ro.Scenario:
@@ -188,7 +189,7 @@ def base_scenario(spec: SweepSpec, cfg: ro.LoopConfig) -> ro.Scenario:
 def build_scenario(spec: SweepSpec, cfg: ro.LoopConfig, base: ro.Scenario,
                    values: dict) -> ro.Scenario:
     """The Scenario of one variant (traced values; used inside vmap)."""
-    del cfg
+    variants.check_sensor_noise(spec.variants, cfg.sensor_noise, base)
     return variants.apply(spec.plant, base, values, spec.seed)
 
 

@@ -179,6 +179,7 @@ def variants_from_spec(cfg: LoopConfig, spec: variants.VariantSpec, base: Scenar
                        ) -> tuple[Scenario, list[dict]]:
     """(batched Scenario, one dict of axis values per variant) of a variant set."""
     base = rollout_mod.default_scenario(cfg, seed=spec.seed) if base is None else base
+    variants.check_sensor_noise(spec, cfg.sensor_noise, base)
     batch, table = variants.scenario_batch(spec, base)
     names = [a for a in table if a != "variant"]
     rows = [{"variant": int(table["variant"][i]), **{a: _plain(table[a][i]) for a in names}}

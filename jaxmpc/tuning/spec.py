@@ -114,7 +114,8 @@ class TuneSpec:
         t = self.values["tune"]
         return LoopConfig(plant=t["plant"], task=t["task"], controller=t["controller"],
                           duration=float(t["duration"]), quantize=t["quantize"],
-                          derivative=t["derivative"], anti_windup=t["anti_windup"])
+                          derivative=t["derivative"], anti_windup=t["anti_windup"],
+                          sensor_noise=self.variants.has_noise or self.holdout.has_noise)
 
 
 def _rules(v: dict, source: str) -> None:
