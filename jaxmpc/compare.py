@@ -29,6 +29,9 @@ comparison):
      call gives the (W, K) objective matrix, and the feasible argmin of each
      row is what a tuner at that weight would pick from this screening. The
      chosen points trace the (convex part of the) front.
+     Refinement (`refine_rounds` > 0): each round adds local Sobol candidates
+     around every picked point, the same number per family per round
+     (`refine_family`), and the picks are made again over all candidates.
   4. The empirical front: the non-dominated feasible candidates in
      (RMS du, RMS error), which also shows the non-convex parts.
   5. Verdict: along RMS du, which family reaches the lower error with at most
@@ -73,6 +76,9 @@ Spec (TOML; validated completely before anything compiles):
     [budget]
     n_screen = 512                  # Sobol candidates per family, split over its groups
     seed = 0
+    refine_rounds = 0               # local rounds around the weighted picks (0: screen only)
+    refine_per_pick = 32            # per round: this x weights x fronts candidates a family
+    refine_factor = 0.15            # round r's box: this / 2**r of each range (its scale)
     [constraints]
     rho_margin = 0.005
     tension_floor = 0.1
@@ -144,6 +150,9 @@ def schema(plant: str) -> Table:
         "budget": Table({
             "n_screen": Number(2, 1 << 20, integer=True, default=256),
             "seed": Number(0, 2**31 - 1, integer=True, default=0),
+            "refine_rounds": Number(0, 20, integer=True, default=0),
+            "refine_per_pick": Number(1, 1 << 16, integer=True, default=32),
+            "refine_factor": Number(0.0, 1.0, lo_open=True, default=0.15),
         }, default={}),
         "constraints": Table({
             "rho_margin": Number(0.0, 1.0, default=cons.DEFAULT_RHO_MARGIN),
@@ -175,6 +184,7 @@ class CompareSpec:
     seed: int
     constraints: cons.Constraints
     digest: str
+    refine: dict  # rounds, per_pick, factor (`refine_family`)
 
     @property
     def name(self) -> str:
@@ -223,7 +233,9 @@ def load_spec(path) -> CompareSpec:
     spec = CompareSpec(path, comp, tuple(float(x) for x in sorted(comp["du_weights"])),
                        nominal, dist, v["reference"] or {}, fams, int(b["n_screen"]),
                        int(b["seed"]), constraints,
-                       hashlib.sha256(text.encode()).hexdigest()[:16])
+                       hashlib.sha256(text.encode()).hexdigest()[:16],
+                       dict(rounds=int(b["refine_rounds"]), per_pick=int(b["refine_per_pick"]),
+                            factor=float(b["refine_factor"])))
     for fam in spec.families:  # every static group must make a valid LoopConfig
         for g in spec.families[fam]["groups"]:
             try:
@@ -297,7 +309,8 @@ def _front_rho_fn(cfg: ro.LoopConfig, names: tuple, fixed_items: tuple):
 
 @dataclass
 class Screen:
-    """One family's screened candidates (K over all its groups) on V variants."""
+    """One family's evaluated candidates (K over all its groups, screened then
+    refined) on V variants."""
 
     family: str
     group: list  # (K,) group names
@@ -312,6 +325,86 @@ class Screen:
     wall_s: float = 0.0
     compile_s: float = 0.0
     groups: list = field(default_factory=list)
+    n_screened: int = 0  # the first n_screened rows are the screening's
+    evaluations: int = 0  # candidate rollouts run on every variant (padding included)
+
+
+ARRAYS = ("sse", "du2", "min_tension", "diverged", "settled", "rho")
+
+
+def _joined(a: Screen | None, b: Screen) -> Screen:
+    """`a`'s candidates then `b`'s (b's counts and times added)."""
+    if a is None:
+        return b
+    return Screen(a.family, a.group + b.group, a.params + b.params,
+                  *(np.concatenate([getattr(a, k), getattr(b, k)]) for k in ARRAYS),
+                  a.edges + b.edges, a.wall_s + b.wall_s, a.compile_s + b.compile_s,
+                  a.groups + [g for g in b.groups if g not in a.groups], a.n_screened,
+                  a.evaluations + b.evaluations)
+
+
+class _Evaluator:
+    """Runs candidates of one family's static groups on every variant: each group's
+    screening and rho programs are compiled once, at the size of its first call, and
+    later calls (the refinement) run in chunks of that size, padded."""
+
+    def __init__(self, spec: CompareSpec, family: str, batch):
+        fam = spec.families[family]
+        self.family = family
+        self.prob = S.Problem(base_cfg(spec, family), batch, fam["space"], fam["groups"],
+                              constraints=spec.constraints, fixed=fam["fixed"])
+        self.batch = batch
+        self.cpu_batch = jax.device_put(batch, jax.devices("cpu")[0])
+        self.programs: dict = {}  # group name -> (f, rho, size, keys)
+
+    def names(self, group: dict) -> tuple:
+        return S.active_params(self.prob, group)
+
+    def integer_hp(self, group: dict) -> bool:
+        return S.hp_is_integer(self.prob.group_cfg(group))
+
+    def _compiled(self, group: dict, params: dict):
+        name = S.group_name(group)
+        if name not in self.programs:
+            cfg = self.prob.group_cfg(group).replace(checkpoint=False)
+            keys = tuple(params)
+            fixed = tuple(sorted((k, float(v)) for k, v in self.prob.fixed.items()
+                                 if k not in params))
+            pc = jax.device_put(params, jax.devices("cpu")[0])
+            self.programs[name] = (
+                _front_screen_fn(cfg, keys, fixed).lower(params, self.batch).compile(),
+                _front_rho_fn(cfg.replace(quantize=False), keys, fixed).lower(
+                    pc, self.cpu_batch).compile(),
+                len(next(iter(params.values()))))
+        return self.programs[name]
+
+    def run(self, group: dict, cands: dict) -> Screen:
+        """The Screen of `cands` ({name: (n,)}) in `group`."""
+        dtype = self.batch.model.mass.dtype
+        n = len(next(iter(cands.values())))
+        t0 = time.perf_counter()
+        f, r, size = self._compiled(group, S.as_arrays(cands, dtype))
+        t1 = time.perf_counter()
+        outs, rhos = [], []
+        for lo in range(0, n, size):
+            chunk = {k: np.asarray(v)[lo:lo + size] for k, v in cands.items()}
+            params = S.as_arrays(S.pad_candidates(chunk, size), dtype)
+            m = len(next(iter(chunk.values())))
+            out = jax.block_until_ready(f(params, self.batch))
+            outs.append({k: np.asarray(v)[:m] for k, v in out.items()})
+            rhos.append(np.asarray(r(jax.device_put(params, jax.devices("cpu")[0]),
+                                     self.cpu_batch), np.float64)[:m])
+        t2 = time.perf_counter()
+        cat = lambda k: np.concatenate([o[k] for o in outs])  # noqa: E731
+        space = self.prob.space
+        plist = [{k: float(v[i]) for k, v in cands.items()} for i in range(n)]
+        edges = [", ".join(f"{k}:{e}" for k, v in p.items() if (e := space[k].at_edge(v)))
+                 for p in plist]
+        name = S.group_name(group)
+        return Screen(self.family, [name] * n, plist, cat("sse").astype(np.float64),
+                      cat("du2").astype(np.float64), cat("min_tension").astype(np.float64),
+                      cat("diverged"), cat("settled"), np.concatenate(rhos), edges,
+                      t2 - t1, t1 - t0, [name], n, -(-n // size) * size)
 
 
 def per_group(spec: CompareSpec, family: str) -> int:
@@ -319,53 +412,74 @@ def per_group(spec: CompareSpec, family: str) -> int:
     return max(2, math.ceil(spec.n_screen / max(1, len(spec.families[family]["groups"]))))
 
 
-def screen_family(spec: CompareSpec, family: str, batch, verbose=True) -> Screen:
-    fam = spec.families[family]
-    cfg0 = base_cfg(spec, family)
-    prob = S.Problem(cfg0, batch, fam["space"], fam["groups"], constraints=spec.constraints,
-                     fixed=fam["fixed"])
-    dtype = batch.model.mass.dtype
-    cpu = jax.devices("cpu")[0]
-    cpu_batch = jax.device_put(batch, cpu)
-    parts = []
-    wall = comp = 0.0
-    n = per_group(spec, family)
-    for gi, group in enumerate(prob.all_groups()):
-        cfg = prob.group_cfg(group)
-        names = S.active_params(prob, group)
-        cands = S.sobol(prob.space, names, n, spec.seed + gi, S.hp_is_integer(cfg))
+def screen_family(spec: CompareSpec, family: str, batch, verbose=True,
+                  evaluator: _Evaluator | None = None) -> Screen:
+    """Step 1: `per_group` Sobol candidates in each static group of `family`."""
+    ev = evaluator or _Evaluator(spec, family, batch)
+    n, screen = per_group(spec, family), None
+    for gi, group in enumerate(ev.prob.all_groups()):
+        names = ev.names(group)
+        cands = S.sobol(ev.prob.space, names, n, spec.seed + gi, ev.integer_hp(group))
         cands = {k: v[:n] for k, v in cands.items()}  # sobol rounds up to a power of 2
-        if S.hp_is_integer(cfg):
+        if ev.integer_hp(group):
             cands = S.dedupe(cands)
-        params = S.as_arrays(cands, dtype)
-        keys = tuple(params)
-        fixed = tuple(sorted((k, float(v)) for k, v in prob.fixed.items() if k not in params))
-        t0 = time.perf_counter()
-        f = _front_screen_fn(cfg.replace(checkpoint=False), keys, fixed).lower(
-            params, batch).compile()
-        pc = jax.device_put(params, cpu)
-        r = _front_rho_fn(cfg.replace(quantize=False, checkpoint=False), keys, fixed).lower(
-            pc, cpu_batch).compile()
-        t1 = time.perf_counter()
-        out = {k: np.asarray(v) for k, v in jax.block_until_ready(f(params, batch)).items()}
-        rho = np.asarray(r(pc, cpu_batch), np.float64)
-        t2 = time.perf_counter()
-        wall += t2 - t1
-        comp += t1 - t0
-        K = rho.shape[0]
-        plist = [{k: float(v[i]) for k, v in cands.items()} for i in range(K)]
-        edges = [", ".join(f"{k}:{e}" for k, v in p.items() if (e := prob.space[k].at_edge(v)))
-                 for p in plist]
-        parts.append((S.group_name(group), plist, out, rho, edges))
+        part = ev.run(group, cands)
+        screen = _joined(screen, part)
         if verbose:
-            print(f"  {family} {S.group_name(group)}: {K} candidates x {rho.shape[1]} variants, "
-                  f"{t2 - t1:.1f} s + {t1 - t0:.1f} s compile", flush=True)
-    cat = lambda k: np.concatenate([p[2][k] for p in parts])  # noqa: E731
-    return Screen(family, sum([[p[0]] * len(p[1]) for p in parts], []),
-                  sum([p[1] for p in parts], []), cat("sse").astype(np.float64),
-                  cat("du2").astype(np.float64), cat("min_tension").astype(np.float64),
-                  cat("diverged"), cat("settled"), np.concatenate([p[3] for p in parts]),
-                  sum([p[4] for p in parts], []), wall, comp, [p[0] for p in parts])
+            print(f"  {family} {part.groups[0]}: {len(part.params)} candidates x "
+                  f"{part.sse.shape[1]} variants, {part.wall_s:.1f} s + {part.compile_s:.1f} s "
+                  "compile", flush=True)
+    screen.n_screened = len(screen.params)
+    return screen
+
+
+def refine_family(spec: CompareSpec, screen: Screen, ev: _Evaluator, n_nominal: int,
+                  kinds: list, verbose=True) -> Screen:
+    """Step 3b (`[budget] refine_rounds`): rounds of local Sobol candidates around the points the
+    du weights pick. Each round has the same budget for both families,
+    `refine_per_pick` x weights x front kinds candidates, split equally over the
+    family's distinct picks (weights that pick the same point share it); a pick's
+    candidates fill a box `refine_factor / 2**r` times its group's ranges around it
+    (log scale where the range is). They join the screen, so no pick gets worse;
+    points seen before are not rerun."""
+    rf = spec.refine
+    cfg = base_cfg(spec, screen.family)
+    groups = {S.group_name(g): g for g in ev.prob.all_groups()}
+    budget = rf["per_pick"] * len(spec.du_weights) * len(kinds)
+    for r in range(rf["rounds"]):
+        picks = sorted({p for k in kinds for p in front_data(spec, screen, n_nominal, k,
+                                                             cfg)["picks"] if p >= 0})
+        if not picks:
+            break
+        share = {i: budget // len(picks) + (j < budget % len(picks)) for j, i in enumerate(picks)}
+        by_group: dict = {}
+        for i in picks:
+            by_group.setdefault(screen.group[i], []).append(i)
+        for gname, idx in by_group.items():
+            group = groups[gname]
+            names, integer = ev.names(group), ev.integer_hp(group)
+            if not names:
+                continue
+            seen = {tuple(round(p[k], 12) for k in names) for p, g in
+                    zip(screen.params, screen.group) if g == gname}
+            local = []
+            for i in idx:
+                box = {k: ev.prob.space[k].shrink(screen.params[i][k], rf["factor"] / 2**r)
+                       for k in names}
+                c = S.sobol(box, names, share[i], spec.seed + 7000 + 97 * r + i, integer)
+                local.append({k: v[:share[i]] for k, v in c.items()})
+            cands = {k: np.concatenate([c[k] for c in local]) for k in names}
+            fresh = [i for i in range(len(cands[names[0]]))
+                     if tuple(round(float(cands[k][i]), 12) for k in names) not in seen]
+            if not fresh:
+                continue
+            cands = S.dedupe({k: v[fresh] for k, v in cands.items()})
+            part = ev.run(group, cands)
+            screen = _joined(screen, part)
+            if verbose:
+                print(f"  {screen.family} {gname} refine round {r + 1}: {len(idx)} picks, "
+                      f"{len(part.params)} candidates, {part.wall_s:.1f} s", flush=True)
+    return screen
 
 
 # ------------------------------------------------------------------ fronts
@@ -499,7 +613,8 @@ def run(spec_path, out_dir=None, *, force: bool = False, verbose: bool = True) -
             print("\n".join(old["verdict"]))
         return old
     t0 = time.perf_counter()
-    screens, n_nom, cfgs, rows_v = {}, None, {}, None
+    kinds = ["nominal"] + (["cvar"] if spec.distribution is not None else [])
+    screens, n_nom, cfgs, rows_v, screened = {}, None, {}, None, {}
     for fam in spec.families:
         batch, n_nom, rows_v = variants(spec, fam)
         cfgs[fam] = base_cfg(spec, fam)
@@ -507,8 +622,11 @@ def run(spec_path, out_dir=None, *, force: bool = False, verbose: bool = True) -
             print(f"compare {fam}: {len(spec.families[fam]['groups']) or 1} groups x "
                   f"{per_group(spec, fam)} candidates on {len(rows_v)} variants "
                   f"({n_nom} nominal)", flush=True)
-        screens[fam] = screen_family(spec, fam, batch, verbose)
-    kinds = ["nominal"] + (["cvar"] if spec.distribution is not None else [])
+        ev = _Evaluator(spec, fam, batch)
+        screens[fam] = screen_family(spec, fam, batch, verbose, ev)
+        screened[fam] = {k: front_data(spec, screens[fam], n_nom, k, cfgs[fam])["pick_objective"]
+                         for k in kinds}
+        screens[fam] = refine_family(spec, screens[fam], ev, n_nom, kinds, verbose)
     fronts = {k: {f: front_data(spec, screens[f], n_nom, k, cfgs[f]) for f in spec.families}
               for k in kinds}
     unit = "rad/s" if spec.compare["task"] == "velocity" else "rad"
@@ -533,6 +651,12 @@ def run(spec_path, out_dir=None, *, force: bool = False, verbose: bool = True) -
                    infeasible_because={k: {f: _reasons(spec, screens[f], fronts[k][f])
                                            for f in spec.families} for k in kinds},
                    candidates={f: len(screens[f].params) for f in spec.families},
+                   screened={f: screens[f].n_screened for f in spec.families},
+                   evaluations={f: screens[f].evaluations for f in spec.families},
+                   refine=spec.refine,
+                   pick_objective={k: {f: dict(screened=screened[f][k],
+                                               refined=fronts[k][f]["pick_objective"])
+                                       for f in spec.families} for k in kinds},
                    wall_s={f: screens[f].wall_s for f in spec.families},
                    compile_s={f: screens[f].compile_s for f in spec.families},
                    total_s=time.perf_counter() - t0, png=str(png), table=str(out / "fronts.csv"),
@@ -635,4 +759,4 @@ def main_compare(args) -> int:
 
 
 __all__ = ["CompareSpec", "dominance", "front_data", "load_spec", "nondominated", "run",
-           "screen_family", "statement", "weighted_objectives"]
+           "refine_family", "screen_family", "statement", "weighted_objectives"]

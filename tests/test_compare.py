@@ -108,3 +108,26 @@ def test_nondominated_and_dominance():
     v = np.array([3.0, 1.0, 4.0, 1.0, 5.0, 9.0])
     assert math.isclose(compare.cvar(v, 0.25), float(tuning.aggregate(
         jnp.asarray(v), tuning.Objective("cvar", 0.25))), rel_tol=1e-6)
+
+
+def test_refinement_adds_local_candidates_around_each_pick_and_never_loses(tmp_path):
+    """[budget] refine_rounds: each round adds refine_per_pick x weights x fronts local
+    candidates around a family's weighted picks (the same for both families); they join
+    the screen, and no weight's picked objective gets worse than the screening's."""
+    spec = tmp_path / "refine.toml"
+    spec.write_text(TINY.replace("n_screen = 8", "n_screen = 8\nrefine_rounds = 2\n"
+                                                 "refine_per_pick = 4"))
+    out = tmp_path / "out"
+    assert cli.main(["compare", str(spec), "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["screened"] == {"pid": 8, "mpc": 8}
+    for fam in ("pid", "mpc"):
+        refined = summary["candidates"][fam] - summary["screened"][fam]
+        # 2 rounds x 4 per pick x 3 weights x 2 fronts, less points seen before.
+        assert 0 < refined <= 2 * 4 * 3 * 2
+        assert summary["evaluations"][fam] >= summary["candidates"][fam]
+        for kind in ("nominal", "cvar"):
+            po = summary["pick_objective"][kind][fam]
+            assert all(b <= a for a, b in zip(po["screened"], po["refined"]))
+    rows = list(csv.reader(open(out / "candidates.csv")))
+    assert len(rows) - 1 == sum(summary["candidates"].values())

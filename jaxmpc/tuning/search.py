@@ -206,7 +206,7 @@ def _feasible_objective(sr: ScreenResult) -> np.ndarray:
     return np.where(sr.feasible, sr.objective, np.inf)
 
 
-def _pad(cands: dict, K: int) -> dict:
+def pad_candidates(cands: dict, K: int) -> dict:
     """Candidates padded to K rows by repeating the last (so a local round reuses the
     global screen's compiled shape; the repeats are run and counted)."""
     n = len(next(iter(cands.values())))
@@ -242,7 +242,7 @@ def _local_rounds(problem: Problem, group: dict, names: tuple, sr: ScreenResult,
                  if tuple(np.round([loc[k][i] for k in names], 12)) not in seen]
         if not fresh:
             break
-        loc = _pad({k: v[fresh] for k, v in loc.items()}, K)
+        loc = pad_candidates({k: v[fresh] for k, v in loc.items()}, K)
         seen |= {tuple(np.round([loc[k][i] for k in names], 12)) for i in range(K)}
         lr = screen(problem, group, loc, rho=True)
         out.append(lr)
@@ -497,6 +497,7 @@ __all__ = [
     "expand_groups",
     "group_name",
     "hp_is_integer",
+    "pad_candidates",
     "rho_fn",
     "screen",
     "screen_fn",
