@@ -22,6 +22,7 @@ Usage:
   python benchmarks/closed_loop_vs_mujoco.py                  # batch 2048, 0.3 s
   python benchmarks/closed_loop_vs_mujoco.py --batches 256 2048 16384
   python benchmarks/closed_loop_vs_mujoco.py --cpu-devices 1     # one XLA device
+  python benchmarks/closed_loop_vs_mujoco.py --noise-draws       # + the loop drawing noise
   JAXMPC_SMOKE=1 JAX_PLATFORMS=cpu python benchmarks/closed_loop_vs_mujoco.py
 """
 
@@ -82,12 +83,13 @@ def mujoco_runner(n: int, periods: int, threads: int):
     return run, substeps, pool.close
 
 
-def jax_runner(n: int, periods: int):
+def jax_runner(n: int, periods: int, sensor_noise: bool = False):
     """(a function that runs the JAX closed loop once, its variant-steps): the batch
-    sharded over every device of JAX's default backend."""
-    # No sensor noise (MuJoCo's side has no sensors): the loop draws none.
+    sharded over every device of JAX's default backend. No variant has sensor noise
+    (MuJoCo's side has no sensors), so by default the loop draws none; sensor_noise
+    draws it anyway (a zero-std draw per step, the loop before LoopConfig.sensor_noise)."""
     cfg = ro.LoopConfig(plant="cable_robot", task="position", controller="mpc",
-                        duration=periods * 2e-3, sensor_noise=False)
+                        duration=periods * 2e-3, sensor_noise=sensor_noise)
     mesh = jax.sharding.Mesh(np.asarray(jax.devices()), ("variants",))
     sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("variants"))
     sc = jax.device_put(batched_scenario(ro.default_scenario(cfg), n), sharding)
@@ -113,6 +115,9 @@ def main() -> None:
                     help="XLA CPU devices the JAX batch is sharded over (default: jaxmpc's)")
     ap.add_argument("--repeats", type=int, default=1 if SMOKE else 5)
     ap.add_argument("--no-mujoco", action="store_true")
+    ap.add_argument("--noise-draws", action="store_true",
+                    help="also time the JAX loop drawing (zero) sensor noise each period, "
+                         "in the same alternation (the loop before LoopConfig.sensor_noise)")
     args = ap.parse_args()
     n_dev = split_cpu(args.cpu_devices)
     print(device_line())
@@ -125,13 +130,19 @@ def main() -> None:
         t = time.perf_counter()
         j_run()
         first = time.perf_counter() - t
+        drawn = {}
+        if args.noise_draws:
+            drawn["jax_noise"] = jax_runner(n, args.periods, sensor_noise=True)[0]
+            drawn["jax_noise"]()
         mujoco = {} if args.no_mujoco else {
             k: mujoco_runner(n, args.periods, k) for k in (args.threads, 2 * args.threads)}
         for run, _, _ in mujoco.values():
             run()  # warm-up
-        times = {"jax": [], **{k: [] for k in mujoco}}
+        times = {"jax": [], **{k: [] for k in drawn}, **{k: [] for k in mujoco}}
         for _ in range(args.repeats):
             times["jax"].append(_seconds(j_run))
+            for k, run in drawn.items():
+                times[k].append(_seconds(run))
             for k, (run, _, _) in mujoco.items():
                 times[k].append(_seconds(run))
         for _, _, close in mujoco.values():
@@ -141,16 +152,20 @@ def main() -> None:
         best = max(rates, key=rates.get) if rates else None
         m = rates[best] if best else float("nan")
         sub = mujoco[best][1] if best else 0
-        rows.append((n, j, first, m, best, sub))
-        print(f"  batch {n}: jax {j:.3e} v-steps/s, mujoco "
+        jd = work / float(np.median(times["jax_noise"])) if drawn else None
+        rows.append((n, j, first, m, best, sub, jd))
+        print(f"  batch {n}: jax {j:.3e} v-steps/s"
+              + (f" ({jd:.3e} drawing noise)" if drawn else "") + ", mujoco "
               + ", ".join(f"{r:.3e} ({k} threads)" for k, r in rates.items()) + " periods/s",
               flush=True)
     print()
     print(f"{'batch':>7} {'JAX closed loop':>16} {'MuJoCo C plant':>15} {'ratio':>6} "
           f"{'JAX first call [s]':>19}")
     print(f"{'':>7} {'[v-steps/s]':>16} {'[periods/s]':>15}")
-    for n, j, first, m, best, sub in rows:
+    for n, j, first, m, best, sub, jd in rows:
         print(f"{n:>7} {j:>16.3e} {m:>15.3e} {j / m:>6.1f} {first:>19.1f}")
+        if jd is not None:
+            print(f"{'':>7} {jd:>16.3e} {'':>15} {jd / m:>6.1f}   (JAX drawing zero noise)")
     if rows and rows[0][5]:
         print(f"(MuJoCo: RK4, {rows[0][5]} steps of {2 / rows[0][5]:g} ms per period, "
               f"mujoco.rollout, the faster thread count; JAX: {n_dev} device(s))")
