@@ -6,7 +6,8 @@ model mass and in their state, on JAX's default device:
 
   encoder   plant joints (IK + K xdot), quantisation, backward difference
   FK        forward kinematics (Newton, cfg.fk_iterations), warm start 1 mm off
-  terms     model terms (M, h_N) at the FK pose
+  terms     model terms (M, h_N) at the FK pose, and the next warm start (the pose
+            advanced by its twist over T_s: `cable_robot.model_from_joints` after the FK)
   law       the position-MPC update (disturbance, law (30), clip, model prediction)
   plant     one plant step of T_s (RK4 x substeps)
   tensions  the cable tensions the rollout records every step (min tension)
@@ -103,7 +104,9 @@ def _stages(cfg: ro.LoopConfig):
                                               x["guess"][1], iterations=cfg.fk_iterations)
 
     def terms(s, x, eps):
-        return cable_robot.terms(s.model, x["pose"][0] + eps, x["pose"][1], x["qd"])
+        pos, quat = x["pose"][0] + eps, x["pose"][1]
+        M, h, xdot = cable_robot.terms(s.model, pos, quat, x["qd"], twist=True)
+        return M, h, cable_robot.advance_pose(pos, quat, xdot, cfg.Ts)
 
     def law(s, x, eps):
         ctrl = ro.build_controller(cfg, s)
