@@ -433,48 +433,60 @@ def screen_family(spec: CompareSpec, family: str, batch, verbose=True,
     return screen
 
 
+def _local(spec: CompareSpec, ev: _Evaluator, screen: Screen, i: int, n: int, r: int) -> dict:
+    """Up to n local Sobol candidates of round r around screen row i, in its group's box
+    `refine_factor / 2**r` times each range (its scale), less the points its group has run."""
+    group = {S.group_name(g): g for g in ev.prob.all_groups()}[screen.group[i]]
+    names = ev.names(group)
+    if not names or n <= 0:
+        return {k: np.zeros(0) for k in names}
+    box = {k: ev.prob.space[k].shrink(screen.params[i][k], spec.refine["factor"] / 2**r)
+           for k in names}
+    c = S.sobol(box, names, n, spec.seed + 7000 + 97 * r + i, ev.integer_hp(group))
+    c = S.dedupe({k: v[:n] for k, v in c.items()})
+    seen = {tuple(round(p[k], 12) for k in names)
+            for p, g in zip(screen.params, screen.group) if g == screen.group[i]}
+    fresh = [j for j in range(len(c[names[0]]))
+             if tuple(round(float(c[k][j]), 12) for k in names) not in seen]
+    return {k: v[fresh] for k, v in c.items()}
+
+
 def refine_family(spec: CompareSpec, screen: Screen, ev: _Evaluator, n_nominal: int,
                   kinds: list, verbose=True) -> Screen:
-    """Step 3b (`[budget] refine_rounds`): rounds of local Sobol candidates around the points the
-    du weights pick. Each round has the same budget for both families,
+    """Step 3b (`[budget] refine_rounds`): rounds of local Sobol candidates around the
+    points the du weights pick. Each round has the same budget for both families,
     `refine_per_pick` x weights x front kinds candidates, split equally over the
-    family's distinct picks (weights that pick the same point share it); a pick's
-    candidates fill a box `refine_factor / 2**r` times its group's ranges around it
-    (log scale where the range is). They join the screen, so no pick gets worse;
-    points seen before are not rerun."""
-    rf = spec.refine
+    family's distinct picks (weights that pick the same point share it); a pick with
+    fewer new points than its share (an integer H_p already run exhaustively) passes
+    the rest to the family's other picks. A pick's candidates fill a box
+    `refine_factor / 2**r` times its group's ranges around it (log scale where the
+    range is). They join the screen, so no pick gets worse; points seen before are
+    not rerun."""
     cfg = base_cfg(spec, screen.family)
     groups = {S.group_name(g): g for g in ev.prob.all_groups()}
-    budget = rf["per_pick"] * len(spec.du_weights) * len(kinds)
-    for r in range(rf["rounds"]):
+    budget = spec.refine["per_pick"] * len(spec.du_weights) * len(kinds)
+    for r in range(spec.refine["rounds"]):
         picks = sorted({p for k in kinds for p in front_data(spec, screen, n_nominal, k,
                                                              cfg)["picks"] if p >= 0})
         if not picks:
             break
-        share = {i: budget // len(picks) + (j < budget % len(picks)) for j, i in enumerate(picks)}
-        by_group: dict = {}
-        for i in picks:
-            by_group.setdefault(screen.group[i], []).append(i)
-        for gname, idx in by_group.items():
-            group = groups[gname]
-            names, integer = ev.names(group), ev.integer_hp(group)
-            if not names:
+        split = lambda n, among: {i: n // len(among) + (j < n % len(among))  # noqa: E731
+                                  for j, i in enumerate(among)}
+        share = split(budget, picks)
+        local = {i: _local(spec, ev, screen, i, share[i], r) for i in picks}
+        count = {i: len(next(iter(c.values()), ())) for i, c in local.items()}
+        short = budget - sum(count.values())
+        open_ = [i for i in picks if count[i] == share[i] > 0]
+        if short > 0 and open_:
+            for i, extra in split(short, open_).items():
+                local[i] = _local(spec, ev, screen, i, share[i] + extra, r)
+        for gname in dict.fromkeys(screen.group[i] for i in picks):
+            idx = [i for i in picks if screen.group[i] == gname]
+            names = ev.names(groups[gname])
+            cands = S.dedupe({k: np.concatenate([local[i][k] for i in idx]) for k in names})
+            if not names or not len(cands[names[0]]):
                 continue
-            seen = {tuple(round(p[k], 12) for k in names) for p, g in
-                    zip(screen.params, screen.group) if g == gname}
-            local = []
-            for i in idx:
-                box = {k: ev.prob.space[k].shrink(screen.params[i][k], rf["factor"] / 2**r)
-                       for k in names}
-                c = S.sobol(box, names, share[i], spec.seed + 7000 + 97 * r + i, integer)
-                local.append({k: v[:share[i]] for k, v in c.items()})
-            cands = {k: np.concatenate([c[k] for c in local]) for k in names}
-            fresh = [i for i in range(len(cands[names[0]]))
-                     if tuple(round(float(cands[k][i]), 12) for k in names) not in seen]
-            if not fresh:
-                continue
-            cands = S.dedupe({k: v[fresh] for k, v in cands.items()})
-            part = ev.run(group, cands)
+            part = ev.run(groups[gname], cands)
             screen = _joined(screen, part)
             if verbose:
                 print(f"  {screen.family} {gname} refine round {r + 1}: {len(idx)} picks, "
