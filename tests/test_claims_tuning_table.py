@@ -100,11 +100,17 @@ def test_readme_robot_velocity_baselines_are_the_benchmarks_numbers():
     assert abs(losses[("cmaes", "tuner")] / losses[("box", "cma-es")] - 1.0006) < 0.00005
 
 
-FULL_BUDGET = {  # shipped file -> (the baselines benchmark at its search's own budget, beaten)
-    "tuned_pid_robot_velocity.toml": ("tuning_baselines_robot_velocity_pid_full_cmaes.json", False),
-    "tuned_mpc_robot_velocity.toml": ("tuning_baselines_robot_velocity_mpc_full_cmaes.json", False),
-    "tuned_pid_robot_position.toml": ("tuning_baselines_robot_position_pid_full_cmaes.json", False),
-    "tuned_mpc_robot_position.toml": ("tuning_baselines_robot_position_mpc_full_cmaes.json", False),
+FULL_BUDGET = {  # shipped file -> (the baselines benchmarks at its search's own budget, beaten)
+    "tuned_pid_robot_velocity.toml": (("tuning_baselines_robot_velocity_pid_full_cmaes.json",),
+                                      False),
+    "tuned_mpc_robot_velocity.toml": (("tuning_baselines_robot_velocity_mpc_full_cmaes.json",),
+                                      False),
+    "tuned_pid_robot_position.toml": (("tuning_baselines_robot_position_pid_full_cmaes.json",
+                                       "tuning_baselines_robot_position_pid_full_random.json",
+                                       "tuning_baselines_robot_position_pid_full_grid_nm_optuna"
+                                       ".json"), False),
+    "tuned_mpc_robot_position.toml": (("tuning_baselines_robot_position_mpc_full_cmaes.json",),
+                                      False),
 }
 
 
@@ -117,10 +123,13 @@ def test_full_budget_baselines_ran_against_the_shipped_file_and_readme_quotes_th
     the README quotes its losses (3 decimals, 2 above 100; 5 significant digits below 1, 4 below 0.01)."""
     import json
 
-    name, beaten = FULL_BUDGET[shipped]
-    out = json.loads((BASELINES / name).read_text())[0]
+    names, beaten = FULL_BUDGET[shipped]
+    runs = [json.loads((BASELINES / name).read_text())[0] for name in names]
+    out = runs[0]
     meta = _meta(shipped)
-    tuner, *baselines = out["rows"]
+    tuner = out["rows"][0]
+    assert all(run["rows"][0]["loss64"] == tuner["loss64"] for run in runs)
+    baselines = [row for run in runs for row in run["rows"][1:]]
     assert tuner["loss64"] == pytest.approx(meta["criterion"]["loss"], rel=1e-12)
     used = meta["budget"]["rollouts"] + meta["budget"]["gradient_evaluations"]
     assert tuner["evaluations"] == used // out["variants"]
