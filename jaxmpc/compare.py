@@ -85,7 +85,7 @@ Spec (TOML; validated completely before anything compiles):
 
 Output (folder, default runs/compare/<spec name>): fronts.png, fronts.csv (the
 non-dominated points of each family and front), weighted.csv (the point each
-weight picks), candidates.csv (every screened candidate), summary.json and the
+weight picks), candidates.csv (every candidate run, screened then refined), summary.json and the
 verdict, printed.
 """
 

@@ -454,8 +454,8 @@ def default_scenario(
 
     Defaults: the plant's default parameters for both truth and model, the
     paper's horizon for the task (pendulum 4; robot 11 velocity / 14 position),
-    Q = I and lam = 0 (`lam`: lam * I [1/A^2]), `STARTING_GAINS`, the plant's encoder resolution and no
-    noise.
+    Q = I and lam = 0 (`lam`: lam * I [1/A^2]), `STARTING_GAINS`, the plant's encoder
+    resolution and no noise.
     """
     defaults, reference = cfg.kind.defaults()
     paper_hp = cfg.kind.paper_horizon(reference, cfg.task)

@@ -10,7 +10,7 @@ COLOURS = {"pid": "tab:blue", "mpc": "tab:red"}
 
 
 def fronts_figure(path, spec, screens, fronts, kinds, unit: str) -> Path:
-    """One panel per front kind (nominal, CVaR): every feasible screened candidate
+    """One panel per front kind (nominal, CVaR): every feasible candidate (screened or refined)
     (dots), each family's non-dominated front (steps), the points the du weights
     pick (rings). Log-log axes."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
