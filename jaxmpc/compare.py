@@ -355,7 +355,7 @@ class _Evaluator:
                               constraints=spec.constraints, fixed=fam["fixed"])
         self.batch = batch
         self.cpu_batch = jax.device_put(batch, jax.devices("cpu")[0])
-        self.programs: dict = {}  # group name -> (f, rho, size, keys)
+        self.programs: dict = {}  # group name -> (screen program, rho program, chunk size)
 
     def names(self, group: dict) -> tuple:
         return S.active_params(self.prob, group)
