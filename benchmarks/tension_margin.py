@@ -1,0 +1,57 @@
+"""How thin are the shipped robot position files' constraints? Their check on the tuning
+variants (objective, min cable tension per variant, feasibility) in float64 and float32,
+each without noise and with a sub-count encoder noise (1e-7 rad = 1.3e-4 counts, 8 seeds a
+variant) that only moves which quantiser level a reading lands on.
+
+Usage: python benchmarks/tension_margin.py   (about 15 minutes on 2 CPU cores)
+"""
+import sys
+import time
+from pathlib import Path
+
+import jax
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).parent))
+from jaxmpc import rollout as ro  # noqa: E402
+from jaxmpc import variants  # noqa: E402
+from jaxmpc.core.pytree import cast  # noqa: E402
+from jaxmpc.tuning import search as S  # noqa: E402
+from jaxmpc.tuning import search_run  # noqa: E402
+from jaxmpc.tuning.evaluate import variants_from_spec  # noqa: E402
+from challenge_shipped import shipped_point  # noqa: E402
+
+SPECS = ("sweeps/tune_robot_position.toml", "sweeps/tune_robot_position_mpc.toml")
+NOISE = 1e-7  # rad: 1.3e-4 encoder counts
+
+
+def main() -> None:
+    for spec_path in SPECS:
+        s = search_run.load_search_spec(spec_path)
+        problem0, _ = search_run.build_problem(s)
+        params, group, path = shipped_point(s, problem0)
+        spec = s["spec"]
+        for dtype in ("float64", "float32"):
+            for noise in (0.0, NOISE):
+                t = time.time()
+                cfg = spec.cfg.replace(sensor_noise=noise > 0)
+                vs = spec.variants
+                if noise:
+                    vs = variants.VariantSpec(vs.plant, {**vs.grid, "sensor.noise_std": (noise,)},
+                                              vs.random, 8, vs.seed)
+                base = cast(ro.default_scenario(cfg, seed=vs.seed), jnp.dtype(dtype))
+                batch, _ = variants_from_spec(cfg, vs, base)
+                prob = S.Problem(cfg, batch, problem0.space, problem0.groups, problem0.loss,
+                                 problem0.objective, problem0.constraints, problem0.fixed)
+                ch = S.check(prob, group, params)
+                mt = np.asarray(ch.min_tension)
+                print(f"{path.name} {dtype} noise {noise:g}: min tension per variant "
+                      f"{np.array2string(mt, precision=3)} N (min {mt.min():.3f}); objective "
+                      f"{ch.objective:.6g}; feasible {ch.feasible}  [{time.time() - t:.0f} s]",
+                      flush=True)
+
+
+if __name__ == "__main__":
+    main()
