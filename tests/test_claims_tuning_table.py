@@ -100,6 +100,8 @@ def test_readme_robot_velocity_baselines_are_the_benchmarks_numbers():
     assert abs(losses[("cmaes", "tuner")] / losses[("box", "cma-es")] - 1.0006) < 0.00005
 
 
+RECHECK_RTOL = 1e-4  # a file's loss re-checked by two benchmark runs of different code
+
 FULL_BUDGET = {  # shipped file -> (the baselines benchmarks at its search's own budget, beaten)
     "tuned_pid_robot_velocity.toml": (("tuning_baselines_robot_velocity_pid_full_cmaes.json",),
                                       False),
@@ -128,7 +130,10 @@ def test_full_budget_baselines_ran_against_the_shipped_file_and_readme_quotes_th
     out = runs[0]
     meta = _meta(shipped)
     tuner = out["rows"][0]
-    assert all(run["rows"][0]["loss64"] == tuner["loss64"] for run in runs)
+    # Later runs re-check the same file under today's code: the one-step FK of 2026-12-20
+    # moved the position MPC's float64 loss by 1.6e-5 relative (its golden rows by <= 3e-7).
+    assert all(run["rows"][0]["loss64"] == pytest.approx(tuner["loss64"], rel=RECHECK_RTOL)
+               for run in runs)
     baselines = [row for run in runs for row in run["rows"][1:]]
     assert tuner["loss64"] == pytest.approx(meta["criterion"]["loss"], rel=1e-12)
     used = meta["budget"]["rollouts"] + meta["budget"]["gradient_evaluations"]
