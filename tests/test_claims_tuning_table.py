@@ -111,8 +111,9 @@ FULL_BUDGET = {  # shipped file -> (the baselines benchmarks at its search's own
                                        "tuning_baselines_robot_position_pid_full_random.json",
                                        "tuning_baselines_robot_position_pid_full_grid_nm_optuna"
                                        ".json"), False),
-    "tuned_mpc_robot_position.toml": (("tuning_baselines_robot_position_mpc_full_cmaes.json",),
-                                      False),
+    "tuned_mpc_robot_position.toml": (("tuning_baselines_robot_position_mpc_full_cmaes.json",
+                                       "tuning_baselines_robot_position_mpc_full_optuna_grid"
+                                       ".json"), False),
 }
 
 
