@@ -433,10 +433,10 @@ def screen_family(spec: CompareSpec, family: str, batch, verbose=True,
     return screen
 
 
-def _local(spec: CompareSpec, ev: _Evaluator, screen: Screen, i: int, n: int, r: int) -> dict:
-    """Up to n local Sobol candidates of round r around screen row i, in its group's box
+def _local(spec: CompareSpec, ev: _Evaluator, screen: Screen, group: dict, i: int, n: int,
+           r: int) -> dict:
+    """Up to n local Sobol candidates of round r around screen row i (of `group`), in a box
     `refine_factor / 2**r` times each range (its scale), less the points its group has run."""
-    group = {S.group_name(g): g for g in ev.prob.all_groups()}[screen.group[i]]
     names = ev.names(group)
     if not names or n <= 0:
         return {k: np.zeros(0) for k in names}
@@ -473,13 +473,15 @@ def refine_family(spec: CompareSpec, screen: Screen, ev: _Evaluator, n_nominal: 
         split = lambda n, among: {i: n // len(among) + (j < n % len(among))  # noqa: E731
                                   for j, i in enumerate(among)}
         share = split(budget, picks)
-        local = {i: _local(spec, ev, screen, i, share[i], r) for i in picks}
+        local = {i: _local(spec, ev, screen, groups[screen.group[i]], i, share[i], r)
+                 for i in picks}
         count = {i: len(next(iter(c.values()), ())) for i, c in local.items()}
         short = budget - sum(count.values())
         open_ = [i for i in picks if count[i] == share[i] > 0]
         if short > 0 and open_:
             for i, extra in split(short, open_).items():
-                local[i] = _local(spec, ev, screen, i, share[i] + extra, r)
+                local[i] = _local(spec, ev, screen, groups[screen.group[i]], i,
+                                  share[i] + extra, r)
         for gname in dict.fromkeys(screen.group[i] for i in picks):
             idx = [i for i in picks if screen.group[i] == gname]
             names = ev.names(groups[gname])
