@@ -61,8 +61,9 @@ the tuner's `screen_rho` wherever jaxmpc.search puts it).
 Run:  python benchmarks/tuning_baselines.py [--problems pendulum_pid,...] [--full]
                                             [--json out.json] [--batch 16]
       python benchmarks/tuning_baselines.py --full --problems robot_velocity_pid \
-          --tuner-result runs/tune/tune_robot_velocity --methods cma-es
-          # the baselines at the shipped search's own budget, against its finished run
+          --tuner-result sweeps/paper/tuned_pid_robot_velocity.toml --methods cma-es
+          # the baselines at the shipped search's own budget, against its gains file
+          # (or its `jaxmpc tune --out` folder); --json is rewritten after every method
 """
 
 from __future__ import annotations
@@ -73,12 +74,14 @@ import json
 import math
 import platform
 import time
+import tomllib
 from pathlib import Path
 
 import jax
 import numpy as np
 
 from jaxmpc.core.pytree import cast
+from jaxmpc.io.gains import read_gains
 from jaxmpc.tuning import constraints as cons
 from jaxmpc.tuning import search as S
 from jaxmpc.tuning import search_run
@@ -368,30 +371,45 @@ def _tuner_row(b: dict, N: int, **row) -> dict:
                             f"gradient", wall_s=b["wall_s_without_compile"], **row)
 
 
-def tuner_row_from_run(folder: Path, s: dict, problem: S.Problem) -> dict:
-    """The tuner's row from a finished `jaxmpc tune` run of this very spec (its
-    summary.json), so that a baseline at the spec's full budget need not rerun the
-    search: its result, re-checked here, and its budget.
+def tuner_row_from_run(source: Path, s: dict, problem: S.Problem) -> dict:
+    """The tuner's row from a finished search of this very spec, so that a baseline at
+    the spec's full budget need not rerun it: its result, re-checked here, and its
+    budget. `source` is a `jaxmpc tune SPEC --out` folder (its summary.json) or the
+    gains file that search wrote (its [metadata]: spec digest, budget, edges).
 
     Raises:
-      ValueError: the folder holds no summary, or one of another spec's text.
+      ValueError: no summary or gains file there, or one of another spec's text.
     """
-    path = Path(folder) / "summary.json"
-    if not path.is_file():
-        raise ValueError(f"--tuner-result: no {path}; expected a `jaxmpc tune SPEC --out` folder")
-    run = json.loads(path.read_text())
-    if run.get("spec_digest") != s["spec"].digest:
-        raise ValueError(f"--tuner-result: {path} is a run of another spec text "
-                         f"(digest {run.get('spec_digest')}, this spec's {s['spec'].digest})")
-    group, params = run["best"]["group"], run["best"]["params"]
+    source = Path(source)
+    if source.suffix == ".toml" and source.is_file():
+        meta = tomllib.loads(source.read_text())["metadata"]
+        digest, budget, loss = meta.get("spec_digest"), meta["budget"], meta["criterion"]["loss"]
+        edges = {} if meta["constraints"].get("edges", "none") == "none" else {
+            "recorded": meta["constraints"]["edges"]}
+        params, group = search_run.candidate_from_gains(
+            problem.cfg, read_gains(source, problem.cfg.n_joints, ignore_unknown=True))
+    elif (source / "summary.json").is_file():
+        run = json.loads((source / "summary.json").read_text())
+        digest, budget, loss, edges = (run.get("spec_digest"), run["budget"], run["loss"],
+                                       run["edges"])
+        group, params = run["best"]["group"], run["best"]["params"]
+    else:
+        raise ValueError(f"--tuner-result: {source} is neither a gains file nor a "
+                         "`jaxmpc tune SPEC --out` folder with a summary.json")
+    if digest != s["spec"].digest:
+        raise ValueError(f"--tuner-result: {source} is a result of another spec text "
+                         f"(digest {digest}, this spec's {s['spec'].digest})")
     ch = S.check(problem, group, params)
-    return _tuner_row(run["budget"], problem.n_variants, loss=ch.objective, feasible=ch.feasible,
+    return _tuner_row(budget, problem.n_variants, loss=ch.objective, feasible=ch.feasible,
                       settled=ch.settled, group=S.group_name(group),
-                      wall_compile_s=run["budget"]["wall_s_total"], params=params,
-                      edges=run["edges"], search_loss=run["loss"], source=str(folder))
+                      wall_compile_s=budget["wall_s_total"], params=params,
+                      edges=edges, search_loss=loss, source=str(source))
 
 
-def run_problem(name, full, batch, seed, methods, referee=True, local=None, tuner_result=None):
+def run_problem(name, full, batch, seed, methods, referee=True, local=None, tuner_result=None,
+                json_path=None):
+    """One problem's table (a dict, `format_table`'s input). With `json_path`, the rows
+    so far are written there after every method, so an interrupted run keeps them."""
     spec_path, s, problem, budget = build(name, full, local)
     N = problem.n_variants
     groups = list(problem.all_groups())
@@ -410,6 +428,11 @@ def run_problem(name, full, batch, seed, methods, referee=True, local=None, tune
                          edges=res.edges)
         print(f"  tuner: {row['loss']:.6g}", flush=True)
     rows, evals = [row], row["evaluations"]
+
+    def table(rows, partial=False):
+        return dict(problem=name, spec=spec_path, duration=problem.cfg.duration, variants=N,
+                    groups=len(groups), dtype=str(problem.batch.model.mass.dtype),
+                    budget=budget.describe(), rows=rows, **({"partial": True} if partial else {}))
     print(f"  tuner budget: {row['eval_detail']} evaluations, {row['wall_compile_s']:.0f} s "
           f"with compile", flush=True)
     ev = Evaluator(problem, batch)
@@ -434,6 +457,9 @@ def run_problem(name, full, batch, seed, methods, referee=True, local=None, tune
         rows.append(row)
         print(f"  {m}: {row['loss']:.6g} ({row['evaluations']} evaluations, {wall:.1f} s + "
               f"{comp:.1f} s compile)", flush=True)
+        if json_path:
+            Path(json_path).write_text(json.dumps([table(rows, partial=True)], indent=1,
+                                                  default=float))
     dtype = str(problem.batch.model.mass.dtype)
     if referee and dtype == "float64":
         # A float64 criterion (the robot specs): the re-check above is the referee.
@@ -459,8 +485,7 @@ def run_problem(name, full, batch, seed, methods, referee=True, local=None, tune
             row["loss64"], row["feasible64"] = ch.objective, ch.feasible
             print(f"  float64 re-check {row['method']}: {ch.objective:.6g} "
                   f"(feasible {ch.feasible})", flush=True)
-    return dict(problem=name, spec=spec_path, duration=problem.cfg.duration, variants=N,
-                groups=len(groups), dtype=dtype, budget=budget.describe(), rows=rows)
+    return table(rows)
 
 
 def format_table(out: dict) -> str:
@@ -514,10 +539,10 @@ def main(argv=None):
                     help="skip the float64 re-check of every method's best point")
     ap.add_argument("--local", default=None, choices=S.LOCAL_SEARCHES,
                     help="the tuner's local search (Budget.local; default: the spec's)")
-    ap.add_argument("--tuner-result", default=None, metavar="FOLDER",
+    ap.add_argument("--tuner-result", default=None, metavar="FOLDER_OR_GAINS",
                     help="with --full and one problem: take the tuner's result and budget "
-                         "from this `jaxmpc tune` output folder of the same spec instead of "
-                         "searching again")
+                         "from this `jaxmpc tune` output folder, or the gains file it wrote, "
+                         "of the same spec instead of searching again")
     args = ap.parse_args(argv)
     if args.tuner_result and not (args.full and "," not in args.problems and not args.local):
         ap.error("--tuner-result: needs --full and one problem, without --local (it is the "
@@ -547,7 +572,7 @@ def main(argv=None):
         print("\n\n".join(format_table(o) for o in outs))
         return 0
     out = run_problem(names[0], args.full, args.batch, args.seed, args.methods.split(","),
-                      args.referee, args.local, args.tuner_result)
+                      args.referee, args.local, args.tuner_result, args.json)
     print("\n" + format_table(out), flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps([out], indent=1, default=float))
