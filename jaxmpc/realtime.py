@@ -32,6 +32,7 @@ import jax.numpy as jnp
 
 from jaxmpc import cable_robot, mpc
 from jaxmpc.core import linalg
+from jaxmpc.mpc.common import currents
 
 N = cable_robot.N_CABLES
 # Layout of the flat controller state (float vector):
@@ -67,10 +68,14 @@ def position_step_fn(p: cable_robot.CableRobotParams, Hp, Ts: float | None = Non
         M, h, (pos, quat), _ = cable_robot.model_from_joints(
             p, theta, theta_dot, (pos, quat), Ts, fk_iterations, reference=impl == "array")
         d = theta - y_pred
-        u = mpc.position_control(M, h, K, theta, theta_dot, r, dr, d, Hp, Ts)
-        u = jnp.clip(u, -p.current_limit, p.current_limit)
-        # the model's one-step prediction, for next step's d (paper-notes 6a)
-        a = linalg.cho_solve(M, K_tau * u - h)
+        a_law = mpc.position_acceleration(theta, theta_dot, r, dr, d, Hp, Ts)
+        u_law = currents(M, h, K, a_law)  # = mpc.position_control(M, h, K, ...)
+        u = jnp.clip(u_law, -p.current_limit, p.current_limit)
+        # The model's one-step prediction, for next step's d (paper-notes 6a): its
+        # acceleration M^-1 (K_tau u - h) is the law's own unless the clip acted, so
+        # the 6x6 solve runs only then (a conditional: one robot, not vmapped).
+        a = jax.lax.cond(jnp.any(u != u_law), lambda: linalg.cho_solve(M, K_tau * u - h),
+                         lambda: a_law)
         y_next = theta + theta_dot * Ts + 0.5 * a * Ts**2
         return u, jnp.concatenate([pos, quat, theta, u, y_next])
 

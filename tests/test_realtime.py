@@ -4,6 +4,8 @@ Reference: `rollout` (position MPC, law (30), linear reference, d from the model
 prediction) on the same plant, unquantised, float64. The AOT step is driven in a Python
 loop by the true plant, exactly as a 500 Hz driver would drive it."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -68,3 +70,28 @@ def test_one_newton_step_from_the_advanced_pose_meets_the_count_budget(x64):
 def test_bad_impl_is_refused_by_name():
     with pytest.raises(ValueError, match="impl"):
         realtime.position_step_fn(cable_robot.default_params(), 14.0, impl="fast")
+
+
+@pytest.mark.parametrize("clipped", [False, True])
+def test_prediction_is_the_model_solve_whether_or_not_the_clip_acts(x64, clipped):
+    """The step's prediction of the next theta (for the next d) takes the law's own
+    acceleration unless the clip acted, and the 6x6 solve when it did; either way it
+    must equal theta + theta_dot T_s + a T_s^2 / 2 with a = M^-1 (K_tau u - h_N) solved
+    independently (numpy). 1e-12 rad: float64 round-off of a ~1e-6 rad correction."""
+    p = cable_robot.default_params()
+    state = realtime.initial_state(p, [0.0, 0.0, 0.4])
+    hold = np.abs(np.asarray(state[13:19]))
+    if clipped:  # a limit under every joint's holding current
+        p = dataclasses.replace(p, current_limit=0.5 * float(hold.min()))
+    theta = state[7:13] + 1e-7  # a small step off the hold: the law's correction is small
+    inputs = jnp.concatenate([theta, state[7:13], jnp.zeros(6)])
+    u, new = jax.jit(realtime.position_step_fn(p, 14.0))(state, inputs)
+    limit = float(p.current_limit)
+    assert np.all(np.abs(np.asarray(u)) == limit) if clipped else np.all(np.abs(u) < limit)
+    Ts = 1.0 / p.servo_rate_hz
+    theta_dot = (theta - state[7:13]) / Ts
+    M, h, _, _ = cable_robot.model_from_joints(p, theta, theta_dot, (state[0:3], state[3:7]),
+                                               Ts, reference=True)
+    a = np.linalg.solve(np.asarray(M), p.torque_constant * np.asarray(u) - np.asarray(h))
+    expected = np.asarray(theta + theta_dot * Ts) + 0.5 * a * Ts**2
+    np.testing.assert_allclose(np.asarray(new[19:25]), expected, rtol=0, atol=1e-12)

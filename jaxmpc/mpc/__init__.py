@@ -78,13 +78,15 @@ from jaxmpc.mpc.checks import (HP_MAX, PREDICTORS, SOLVERS, Predictor, check_con
                                check_torque_constant, check_weights, horizon_is_valid)
 from jaxmpc.mpc.general import (general_position_control, general_velocity_control,
                                 prediction_weights)
-from jaxmpc.mpc.laws import (coefficients, position_control, position_control_preview,
-                             velocity_control, velocity_control_preview)
+from jaxmpc.mpc.laws import (coefficients, position_acceleration, position_control,
+                             position_control_preview, velocity_control,
+                             velocity_control_preview)
 
 __all__ = [
     "HP_MAX", "PREDICTORS", "Predictor", "SOLVERS", "check_control_horizon", "check_horizon",
     "check_max_horizon", "check_sampling_period", "check_torque_constant", "check_weights",
     "coefficients", "general_position_control", "general_velocity_control",
-    "horizon_is_valid", "position_control", "position_control_preview", "prediction_weights",
+    "horizon_is_valid", "position_acceleration", "position_control", "position_control_preview",
+    "prediction_weights",
     "velocity_control", "velocity_control_preview",
 ]

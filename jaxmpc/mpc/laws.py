@@ -107,15 +107,35 @@ def position_control(
     if r_future is not None:
         return position_control_preview(M, h_n, K_tau, q, qd, r_future, d, Hp, Ts)
     check_predictor(predictor)
-    n = check_model(M, h_n, K_tau)
-    check_vector_shapes(n, q=q, qd=qd, r=r, dr=dr, d=d)
+    check_model(M, h_n, K_tau)
+    dtype = float_dtype(M, h_n, q, qd, r, dr, d)
+    a = position_acceleration(q, qd, r, dr, d, Hp, Ts, predictor=predictor)
+    return currents(M, h_n, K_tau, a.astype(dtype))
+
+
+def position_acceleration(q, qd, r, dr, d, Hp, Ts, *,
+                          predictor: Predictor = "published") -> jax.Array:
+    """The joint acceleration a [rad/s^2] that law (30) asks of the model, before
+    `position_control` maps it to u = K_tau^-1 (h_N + M a): the minimiser of J over
+    a, which needs no model terms. A caller that also wants the model's prediction
+    M^-1 (K_tau u - h_N) of an unclipped u has it here without a solve
+    (`realtime.position_step_fn`).
+
+    Args: q, qd, r, dr, d, Hp, Ts, predictor as in `position_control`.
+    Returns:
+      a: (n,) [rad/s^2].
+    """
+    check_predictor(predictor)
+    if jnp.ndim(q) != 1:
+        raise ValueError(f"q: got shape {jnp.shape(q)}; expected (n,), one angle a joint")
+    check_vector_shapes(jnp.shape(q)[0], q=q, qd=qd, r=r, dr=dr, d=d)
     check_horizon(Hp)
     check_sampling_period(Ts)
-    dtype = float_dtype(M, h_n, q, qd, r, dr, d)
+    dtype = float_dtype(q, qd, r, dr, d)
     P1, P2, P3 = coefficients(clip_horizon(Hp, dtype))
     c_dr = P3 if predictor == "published" else -P2
     accel_ts2 = -2 * (P2 * qd * Ts + q - r + c_dr * dr + d) / P1  # a T_s^2 [rad]
-    return currents(M, h_n, K_tau, accel_ts2 / (Ts * Ts))
+    return accel_ts2 / (Ts * Ts)
 
 
 # ------------------------------------------------------------------- preview
