@@ -180,6 +180,8 @@ def controllers(s):
          "predictive"),
         ("position (30) + FK + model terms (AOT)", ("aot_of", pos_full),
          fk_args + (s["r"], s["dr"], s["d"]), None),
+        ("full step, AOT (realtime, array, FK x1: default)", ("rt", "array", 1), None,
+         "predictive"),
         ("full step, AOT (realtime, array, FK x4)", ("rt", "array", 4), None, "predictive"),
         ("full step, AOT (realtime, array, FK x3)", ("rt", "array", 3), None, "predictive"),
         ("full step, AOT (realtime, unrolled, FK x3)", ("rt", "unrolled", 3), None, None),
@@ -437,19 +439,19 @@ def main():
           f"{os.environ.get('XLA_FLAGS')!r}, affinity "
           f"{sorted(os.sched_getaffinity(0)) if hasattr(os, 'sched_getaffinity') else '?'}, "
           f"load avg {os.getloadavg()[0]:.1f}")
-    print(f"{'controller step':44s} {'median us':>10s} {'p90 us':>8s} {'compile s':>10s} "
+    print(f"{'controller step':50s} {'median us':>10s} {'p90 us':>8s} {'compile s':>10s} "
           f"{'paper Table I us':>17s}")
     for name, med, p90, comp, paper in table:
         ref = f"{PAPER_US[paper]:.0f} ({paper.upper() if paper != 'predictive' else paper})" \
             if paper else ""
-        print(f"{name:44s} {med:10.1f} {p90:8.1f} {comp:10.2f} {ref:>17s}")
-    print(f"{'position (30), batched, per instance':44s} {closed_batched_us:10.3f} "
+        print(f"{name:50s} {med:10.1f} {p90:8.1f} {comp:10.2f} {ref:>17s}")
+    print(f"{'position (30), batched, per instance':50s} {closed_batched_us:10.3f} "
           f"{'':8s} {'':10s} {'':>17s}   (vmap B={B})")
     print()
     print("Interleaved (round-robin, the same load for every row): the full position-MPC step")
-    print(f"{'step':44s} {'median us':>10s} {'p10 us':>8s} {'p90 us':>8s}")
+    print(f"{'step':50s} {'median us':>10s} {'p10 us':>8s} {'p90 us':>8s}")
     for name, med, p10, p90 in interleaved:
-        print(f"{name:44s} {med:10.1f} {p10:8.1f} {p90:8.1f}")
+        print(f"{name:50s} {med:10.1f} {p10:8.1f} {p90:8.1f}")
     print()
     for line in osqp_lines:
         print(line)
