@@ -27,24 +27,32 @@ SPECS = ("sweeps/tune_robot_position.toml", "sweeps/tune_robot_position_mpc.toml
 NOISE = 1e-7  # rad: 1.3e-4 encoder counts
 
 
+def perturbed_problem(s: dict, problem0: S.Problem, noise: float, seeds: int,
+                      dtype: str) -> S.Problem:
+    """The spec's tuning problem with every variant read by encoders with `noise` rad of
+    Gaussian noise, `seeds` draws a variant (noise 0: the spec's own variants), in
+    `dtype`. Same ranges, groups, loss, objective and constraints."""
+    spec = s["spec"]
+    cfg = spec.cfg.replace(sensor_noise=noise > 0)
+    vs = spec.variants
+    if noise:
+        vs = variants.VariantSpec(vs.plant, {**vs.grid, "sensor.noise_std": (noise,)},
+                                  vs.random, seeds, vs.seed)
+    base = cast(ro.default_scenario(cfg, seed=vs.seed), jnp.dtype(dtype))
+    batch, _ = variants_from_spec(cfg, vs, base)
+    return S.Problem(cfg, batch, problem0.space, problem0.groups, problem0.loss,
+                     problem0.objective, problem0.constraints, problem0.fixed)
+
+
 def main() -> None:
     for spec_path in SPECS:
         s = search_run.load_search_spec(spec_path)
         problem0, _ = search_run.build_problem(s)
         params, group, path = shipped_point(s, problem0)
-        spec = s["spec"]
         for dtype in ("float64", "float32"):
             for noise in (0.0, NOISE):
                 t = time.time()
-                cfg = spec.cfg.replace(sensor_noise=noise > 0)
-                vs = spec.variants
-                if noise:
-                    vs = variants.VariantSpec(vs.plant, {**vs.grid, "sensor.noise_std": (noise,)},
-                                              vs.random, 8, vs.seed)
-                base = cast(ro.default_scenario(cfg, seed=vs.seed), jnp.dtype(dtype))
-                batch, _ = variants_from_spec(cfg, vs, base)
-                prob = S.Problem(cfg, batch, problem0.space, problem0.groups, problem0.loss,
-                                 problem0.objective, problem0.constraints, problem0.fixed)
+                prob = perturbed_problem(s, problem0, noise, 8, dtype)
                 ch = S.check(prob, group, params)
                 mt = np.asarray(ch.min_tension)
                 print(f"{path.name} {dtype} noise {noise:g}: min tension per variant "
