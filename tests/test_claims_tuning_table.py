@@ -102,7 +102,8 @@ def test_readme_robot_velocity_baselines_are_the_benchmarks_numbers():
 
 RECHECK_RTOL = 1e-4  # a file's loss re-checked by two benchmark runs of different code
 
-FULL_BUDGET = {  # shipped file -> (the baselines benchmarks at its search's own budget, beaten)
+FULL_BUDGET = {  # shipped file -> (baselines benchmarks at its search's budget, the one
+    # that beats it as the README names it, or False)
     "tuned_pid_robot_velocity.toml": (("tuning_baselines_robot_velocity_pid_full_cmaes.json",),
                                       False),
     "tuned_mpc_robot_velocity.toml": (("tuning_baselines_robot_velocity_mpc_full_cmaes.json",),
@@ -114,6 +115,9 @@ FULL_BUDGET = {  # shipped file -> (the baselines benchmarks at its search's own
     "tuned_mpc_robot_position.toml": (("tuning_baselines_robot_position_mpc_full_cmaes.json",
                                        "tuning_baselines_robot_position_mpc_full_optuna_grid"
                                        ".json"), False),
+    "tuned_pid_pendulum_velocity.toml": (("tuning_baselines_pendulum_pid_full.json",),
+                                         "Optuna's TPE"),
+    "tuned_mpc_pendulum_velocity.toml": (("tuning_baselines_pendulum_mpc_full.json",), False),
 }
 
 
@@ -121,8 +125,8 @@ FULL_BUDGET = {  # shipped file -> (the baselines benchmarks at its search's own
 def test_full_budget_baselines_ran_against_the_shipped_file_and_readme_quotes_them(shipped):
     """The recorded full-budget benchmark is of the shipped file (its loss and its budget,
     so a re-installed file makes it stale), whether a baseline in it scores lower is what
-    the README says (a beaten file must be named: "the CMA-ES baseline beats the shipped
-    file"; none is since the position PID's fifth search, 2026-12-20), and
+    the README says (a beaten file must be named: "Optuna's TPE beats the shipped file",
+    the pendulum PID since 2026-12-21; no robot file is beaten), and
     the README quotes its losses (3 decimals, 2 above 100; 5 significant digits below 1, 4 below 0.01)."""
     import json
 
@@ -141,10 +145,10 @@ def test_full_budget_baselines_ran_against_the_shipped_file_and_readme_quotes_th
     assert tuner["evaluations"] == used // out["variants"]
     text = README[README.index("At the shipped searches' own budget"):]
     text = text[:text.index("The position PID file is new")].replace("\n", " ")
-    assert any(r["loss64"] < tuner["loss64"] for r in baselines) == beaten
-    if beaten:
-        assert "the CMA-ES baseline beats the shipped file" in text
-    assert "the tuner is best on all four" in text or beaten
+    assert any(r["loss64"] < tuner["loss64"] for r in baselines) == bool(beaten)
+    if beaten:  # the README names the baseline that beats the file
+        assert f"{beaten} beats the shipped file" in text
+    assert "the tuner is best on all four" in text
     for row in (tuner, *baselines):
         assert row["evaluations"] <= tuner["evaluations"]
         loss = row["loss64"]
