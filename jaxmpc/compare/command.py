@@ -13,11 +13,23 @@ import jax
 import numpy as np
 
 from jaxmpc.compare.fronts import dominance, front_data, nondominated, statement
-from jaxmpc.compare.search import Screen, Evaluator, per_group, refine_family, screen_family
+from jaxmpc.compare.search import Evaluator, Screen, per_group, refine_family, screen_family
 from jaxmpc.compare.spec import base_cfg, load_spec, variants
 
 
 def run(spec_path, out_dir=None, *, force: bool = False, verbose: bool = True) -> dict:
+    """Screens and refines every family of the spec, traces its fronts and writes
+    fronts.png, fronts.csv, weighted.csv, candidates.csv and summary.json into `out_dir`
+    (default runs/compare/<spec name>). A folder holding this spec's results is returned
+    as it is unless `force`.
+
+    Returns:
+      the summary (as written to summary.json): verdict, intervals, feasible counts,
+      budgets and times per family.
+    Raises:
+      SpecError: a bad spec (before anything compiles). FileExistsError: `out_dir` holds
+      another spec's results and `force` is not set.
+    """
     spec = load_spec(spec_path)  # validated before anything compiles
     out = Path(out_dir) if out_dir else Path("runs/compare") / spec.name
     summary_path = out / "summary.json"
