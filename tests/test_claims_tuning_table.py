@@ -104,7 +104,8 @@ RECHECK_RTOL = 1e-4  # a file's loss re-checked by two benchmark runs of differe
 
 FULL_BUDGET = {  # shipped file -> (baselines benchmarks at its search's budget, the one
     # that beats it as the README names it, or False)
-    "tuned_pid_robot_velocity.toml": (("tuning_baselines_robot_velocity_pid_full_cmaes.json",),
+    "tuned_pid_robot_velocity.toml": (("tuning_baselines_robot_velocity_pid_full_cmaes.json",
+                                       "tuning_baselines_robot_velocity_pid_full_others.json"),
                                       False),
     "tuned_mpc_robot_velocity.toml": (("tuning_baselines_robot_velocity_mpc_full_cmaes.json",),
                                       False),
