@@ -58,3 +58,22 @@ def test_readme_luck_figures_are_the_records():
     gap_e = PID[("shipped", "noise-averaged")][0] / MPC[("shipped", "noise-averaged")][0] - 1
     assert (f"{100 * gap:.1f}", round(100 * gap_e)) == ("41.5", 44)
     assert "the PID-MPC gap (41.5 %, 44 % in expectation)" in README
+
+
+VEL_PID = _table("loss_ruggedness_robot_velocity_pid.txt")
+VEL_MPC = _table("loss_ruggedness_robot_velocity_mpc.txt")
+
+
+def test_readme_robot_velocity_luck_is_the_records():
+    """'the shipped MPC scores 103.36 (+15.2 %), the shipped PID 88.47 (+4.3 %, still the
+    best of the five methods' PID points), so the PID's velocity edge is 16.8 %'."""
+    mpc = VEL_MPC[("shipped", "noise-averaged")][0], VEL_MPC[("shipped", "spec's")][0]
+    pid = VEL_PID[("shipped", "noise-averaged")][0], VEL_PID[("shipped", "spec's")][0]
+    assert f"{mpc[0]:.2f} (+{100 * (mpc[0] / mpc[1] - 1):.1f} %)" == "103.36 (+15.2 %)"
+    assert f"{pid[0]:.2f} (+{100 * (pid[0] / pid[1] - 1):.1f} %" == "88.47 (+4.3 %"
+    noisy = {m: v[0] for (m, c), v in VEL_PID.items() if c == "noise-averaged"}
+    assert len(noisy) == 5 and min(noisy, key=noisy.get) == "shipped"
+    assert f"{100 * (mpc[0] / pid[0] - 1):.1f}" == "16.8"
+    for quoted in ("103.36 (+15.2 %)", "88.47 (+4.3 %, still the best of the five",
+                   "velocity edge is 16.8 % in expectation"):
+        assert quoted in README, quoted
