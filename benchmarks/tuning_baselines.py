@@ -430,6 +430,9 @@ def run_problem(name, full, batch, seed, methods, referee=True, local=None, tune
     rows, evals = [row], row["evaluations"]
 
     def table(rows, partial=False):
+        if referee and str(problem.batch.model.mass.dtype) == "float64":
+            for r in rows:  # a float64 criterion is its own referee: the re-check above
+                r["loss64"], r["feasible64"] = r["loss"], r["feasible"]
         return dict(problem=name, spec=spec_path, duration=problem.cfg.duration, variants=N,
                     groups=len(groups), dtype=str(problem.batch.model.mass.dtype),
                     budget=budget.describe(), rows=rows, **({"partial": True} if partial else {}))
@@ -461,11 +464,7 @@ def run_problem(name, full, batch, seed, methods, referee=True, local=None, tune
             Path(json_path).write_text(json.dumps([table(rows, partial=True)], indent=1,
                                                   default=float))
     dtype = str(problem.batch.model.mass.dtype)
-    if referee and dtype == "float64":
-        # A float64 criterion (the robot specs): the re-check above is the referee.
-        for row in rows:
-            row["loss64"], row["feasible64"] = row["loss"], row["feasible"]
-    elif referee:
+    if referee and dtype != "float64":  # (a float64 criterion is its own referee: `table`)
         # The referee: every method's best point re-checked in float64 (same variants,
         # window and constraints). In float32, rounding differences between compiled
         # shapes flip encoder counts and move the loss by ~1-2 % (measured on the
