@@ -585,3 +585,15 @@ def test_closed_form_laws_are_lstsq_minimisers_for_every_horizon(n, Ts):
         assert _rel(u_pos_pre[i], ref) < RTOL_LSTSQ, ("position preview", Hp)
         ref = _lstsq_single(p, 1, int(Hp), Ts, r_vel[i])
         assert _rel(u_vel_pre[i], ref) < RTOL_LSTSQ, ("velocity preview", Hp)
+
+
+@pytest.mark.parametrize("name", ["q", "qd", "r", "dr", "d"])
+def test_position_law_refuses_a_vector_of_another_joint_count_than_M(name):
+    """A state vector must have M's n entries (checked before the law, by name), even
+    when every state vector agrees with the others."""
+    p = _problem(0, 6)
+    short = {k: np.asarray(p[k])[:5] for k in ("q", "qd", "r", "dr", "d")}
+    with pytest.raises(ValueError, match=rf"{name}: got shape \(5,\); expected \(6,\)"):
+        mpc.position_control(**_pos_args(p, **{name: short[name]}))
+    with pytest.raises(ValueError, match=r"q: got shape \(5,\); expected \(6,\)"):
+        mpc.position_control(**_pos_args(p, **short))

@@ -107,10 +107,12 @@ def position_control(
     if r_future is not None:
         return position_control_preview(M, h_n, K_tau, q, qd, r_future, d, Hp, Ts)
     check_predictor(predictor)
-    check_model(M, h_n, K_tau)
+    n = check_model(M, h_n, K_tau)
+    check_vector_shapes(n, q=q, qd=qd, r=r, dr=dr, d=d)  # against M's n joints
     dtype = float_dtype(M, h_n, q, qd, r, dr, d)
-    a = position_acceleration(q, qd, r, dr, d, Hp, Ts, predictor=predictor)
-    return currents(M, h_n, K_tau, a.astype(dtype))
+    q, qd, r, dr, d = (jnp.asarray(x, dtype) for x in (q, qd, r, dr, d))
+    return currents(M, h_n, K_tau, position_acceleration(q, qd, r, dr, d, Hp, Ts,
+                                                         predictor=predictor))
 
 
 def position_acceleration(q, qd, r, dr, d, Hp, Ts, *,
