@@ -34,8 +34,10 @@ from tension_margin import perturbed_problem  # noqa: E402
 def points(s, problem, baselines):
     """[(label, group, params)]: the shipped file's point, then each baseline's best."""
     params, group, path = shipped_point(s, problem)
-    out = [(f"shipped {path.name}", group, {k: float(np.ravel(v)[0]) for k, v in params.items()
-                                            if k in problem.space})]
+    shared = {k: np.ravel(v) for k, v in params.items() if k in problem.space}
+    if any(np.ptp(v) for v in shared.values()):  # the boxes vary gains shared by the joints
+        raise ValueError(f"{path}: per-joint gains; this benchmark perturbs shared gains only")
+    out = [(f"shipped {path.name}", group, {k: float(v[0]) for k, v in shared.items()})]
     groups = {S.group_name(g): g for g in problem.all_groups()}
     for run in json.loads(Path(baselines).read_text()) if baselines else []:
         for row in run["rows"][1:]:

@@ -428,14 +428,15 @@ def run_problem(name, full, batch, seed, methods, referee=True, local=None, tune
                          edges=res.edges)
         print(f"  tuner: {row['loss']:.6g}", flush=True)
     rows, evals = [row], row["evaluations"]
+    dtype = str(problem.batch.model.mass.dtype)
 
     def table(rows, partial=False):
-        if referee and str(problem.batch.model.mass.dtype) == "float64":
+        if referee and dtype == "float64":
             for r in rows:  # a float64 criterion is its own referee: the re-check above
                 r["loss64"], r["feasible64"] = r["loss"], r["feasible"]
         return dict(problem=name, spec=spec_path, duration=problem.cfg.duration, variants=N,
-                    groups=len(groups), dtype=str(problem.batch.model.mass.dtype),
-                    budget=budget.describe(), rows=rows, **({"partial": True} if partial else {}))
+                    groups=len(groups), dtype=dtype, budget=budget.describe(), rows=rows,
+                    **({"partial": True} if partial else {}))
     print(f"  tuner budget: {row['eval_detail']} evaluations, {row['wall_compile_s']:.0f} s "
           f"with compile", flush=True)
     ev = Evaluator(problem, batch)
@@ -463,7 +464,6 @@ def run_problem(name, full, batch, seed, methods, referee=True, local=None, tune
         if json_path:
             Path(json_path).write_text(json.dumps([table(rows, partial=True)], indent=1,
                                                   default=float))
-    dtype = str(problem.batch.model.mass.dtype)
     if referee and dtype != "float64":  # (a float64 criterion is its own referee: `table`)
         # The referee: every method's best point re-checked in float64 (same variants,
         # window and constraints). In float32, rounding differences between compiled
