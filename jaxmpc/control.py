@@ -21,10 +21,12 @@ import jax.numpy as jnp
 
 from jaxmpc import mpc, pid
 from jaxmpc.core import linalg
+from jaxmpc.mpc.common import currents
 
 TASKS = ("velocity", "position")
 DISTURBANCE_MODES = ("prediction", "parallel")
 REFERENCE_MODES = ("linear", "preview")
+PREDICTIONS = ("solve", "law")
 # The general MPC's linear solve inside closed loops: "block" (unrolled Cholesky pivots, plain
 # XLA arithmetic). With "lapack" (cho_factor custom calls) the vmapped closed-loop Jacobian of
 # a robot H_c = 2 group (the tuner's rho) hung 4 times in 6 runs on this 2-core CPU, every thread
@@ -110,6 +112,7 @@ def mpc_controller(
     reference: str = "linear",
     predictor: str = "published",
     Hc: int | None = None,
+    prediction: str = "solve",
 ) -> Controller:
     """The paper's predictive controller around the laws in `jaxmpc.mpc`.
 
@@ -127,6 +130,12 @@ def mpc_controller(
       predictor: "published" r~(n) = r + (n-1) dr (eq. 71) or "eq20" r + n dr.
       Hc: control horizon of the general formulation (static), None for the
         closed forms.
+      prediction: how the model's acceleration under the clipped u is found, for
+        the next step's d: "solve" M^-1 (K_tau u - h_N) every step (default; under
+        vmap a conditional would run both branches anyway), or "law" the law's own
+        acceleration unless the clip acted, solving only then (`lax.cond`: one
+        robot, the latency path `jaxmpc.realtime`; the linear position law (30)
+        only, whose acceleration `mpc.position_acceleration` gives).
     """
     if task not in TASKS:
         raise ValueError(f"task: got {task!r}; expected one of {TASKS}")
@@ -136,6 +145,12 @@ def mpc_controller(
         raise ValueError(f"reference: got {reference!r}; expected one of {REFERENCE_MODES}")
     if Hc is not None and reference == "preview":
         raise ValueError("reference: 'preview' is available for the closed forms only (Hc = None)")
+    if prediction not in PREDICTIONS:
+        raise ValueError(f"prediction: got {prediction!r}; expected one of {PREDICTIONS}")
+    if prediction == "law" and (task, reference, Hc) != ("position", "linear", None):
+        raise ValueError("prediction: 'law' needs the linear position law (30): task "
+                         f"'position', reference 'linear', Hc None; got {task!r}, "
+                         f"{reference!r}, {Hc!r}")
     K = jnp.diag(K_tau * jnp.ones_like(K_tau))
     velocity = task == "velocity"
 
@@ -168,12 +183,25 @@ def mpc_controller(
         return mpc.position_control(obs.M, obs.h_n, K, obs.q, obs.qd, r_pos, dr, d, params.Hp, Ts,
                                     predictor=predictor)
 
+    def clipped_law(obs: Observation, target: Target, d, u_prev):
+        """(u (n,) [A] clipped, a (n,) [rad/s^2] the model's acceleration under u)."""
+        if prediction == "solve":
+            u = jnp.clip(law(obs, target, d, u_prev), -u_max, u_max)
+            return u, _model_acceleration(obs, K_tau, u)
+        r_pos = target.future_pos[0]
+        a_law = mpc.position_acceleration(obs.q, obs.qd, r_pos, r_pos - target.pos, d,
+                                          params.Hp, Ts, predictor=predictor)
+        u_law = currents(obs.M, obs.h_n, K, a_law)  # = mpc.position_control(...)
+        u = jnp.clip(u_law, -u_max, u_max)
+        a = jax.lax.cond(jnp.any(u != u_law), lambda: _model_acceleration(obs, K_tau, u),
+                         lambda: a_law)
+        return u, a
+
     def update(state: MPCState, obs: Observation, target: Target):
         y = output(obs)
         d = y - (state.y_pred if disturbance == "prediction" else
                  (state.par_vel if velocity else state.par_pos))
-        u = jnp.clip(law(obs, target, d, state.u_prev), -u_max, u_max)
-        a = _model_acceleration(obs, K_tau, u)
+        u, a = clipped_law(obs, target, d, state.u_prev)
         y_pred = obs.qd + a * Ts if velocity else obs.q + obs.qd * Ts + 0.5 * a * Ts**2
         par_pos = state.par_pos + state.par_vel * Ts + 0.5 * a * Ts**2
         par_vel = state.par_vel + a * Ts

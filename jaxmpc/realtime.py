@@ -30,9 +30,7 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 
-from jaxmpc import cable_robot, mpc
-from jaxmpc.core import linalg
-from jaxmpc.mpc.common import currents
+from jaxmpc import cable_robot, control
 
 N = cable_robot.N_CABLES
 # Layout of the flat controller state (float vector):
@@ -58,26 +56,24 @@ def position_step_fn(p: cable_robot.CableRobotParams, Hp, Ts: float | None = Non
         raise ValueError(f"impl: got {impl!r}; expected 'array' or 'unrolled'")
     Ts = float(1.0 / p.servo_rate_hz) if Ts is None else float(Ts)
     K_tau = p.torque_constant * jnp.ones(N, jnp.result_type(p.mass))
-    K = jnp.diag(K_tau)
+    # The closed loop's own controller (jaxmpc.control), predicting with the law's
+    # acceleration unless the clip acted: one robot, so the 6x6 solve is a real branch.
+    ctrl = control.mpc_controller("position", control.MPCParams(Hp), K_tau, p.current_limit,
+                                  Ts, prediction="law")
 
     def step(state, inputs):
-        pos, quat, last, _, y_pred = (state[0:3], state[3:7], state[7:13], state[13:19],
+        pos, quat, last, u_prev, y_pred = (state[0:3], state[3:7], state[7:13], state[13:19],
                                            state[19:25])
         theta, r, dr = inputs[0:6], inputs[6:12], inputs[12:18]
         theta_dot = (theta - last) / Ts
         M, h, (pos, quat), _ = cable_robot.model_from_joints(
             p, theta, theta_dot, (pos, quat), Ts, fk_iterations, reference=impl == "array")
-        d = theta - y_pred
-        a_law = mpc.position_acceleration(theta, theta_dot, r, dr, d, Hp, Ts)
-        u_law = currents(M, h, K, a_law)  # = mpc.position_control(M, h, K, ...)
-        u = jnp.clip(u_law, -p.current_limit, p.current_limit)
-        # The model's one-step prediction, for next step's d (paper-notes 6a): its
-        # acceleration M^-1 (K_tau u - h) is the law's own unless the clip acted, so
-        # the 6x6 solve runs only then (a conditional: one robot, not vmapped).
-        a = jax.lax.cond(jnp.any(u != u_law), lambda: linalg.cho_solve(M, K_tau * u - h),
-                         lambda: a_law)
-        y_next = theta + theta_dot * Ts + 0.5 * a * Ts**2
-        return u, jnp.concatenate([pos, quat, theta, u, y_next])
+        zero = jnp.zeros_like(theta)  # the rates and the parallel model: unused by (30)
+        # theta_ref(t_k) = r - dr: the law reads dr back as r - that (to r's rounding).
+        target = control.Target(r - dr, zero, r[None], zero[None])
+        u, ctrl_state = ctrl.update(control.MPCState(u_prev, y_pred, zero, zero),
+                                    control.Observation(theta, theta_dot, M, h), target)
+        return u, jnp.concatenate([pos, quat, theta, u, ctrl_state.y_pred])
 
     return step
 

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxmpc import cable_robot, realtime
+from jaxmpc import cable_robot, control, realtime
 from jaxmpc import rollout as ro
 
 STEPS = 150  # 0.3 s of the move: the reference, FK and the law all change
@@ -95,3 +95,15 @@ def test_prediction_is_the_model_solve_whether_or_not_the_clip_acts(x64, clipped
     a = np.linalg.solve(np.asarray(M), p.torque_constant * np.asarray(u) - np.asarray(h))
     expected = np.asarray(theta + theta_dot * Ts) + 0.5 * a * Ts**2
     np.testing.assert_allclose(np.asarray(new[19:25]), expected, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("kwargs", [dict(task="velocity"), dict(reference="preview"),
+                                    dict(Hc=2), dict(prediction="fast")])
+def test_law_prediction_is_refused_by_name_outside_the_linear_position_law(kwargs):
+    """The step's shortcut (the law's own acceleration for the prediction) exists only for
+    law (30); any other law, or an unknown mode, is refused before tracing."""
+    args = dict(task="position", reference="linear", Hc=None, prediction="law") | kwargs
+    task = args.pop("task")
+    with pytest.raises(ValueError, match="prediction"):
+        control.mpc_controller(task, control.MPCParams(jnp.asarray(14.0)), jnp.ones(6),
+                               1.0, 2e-3, **args)
