@@ -12,7 +12,9 @@ estimates each point's expected loss instead of one realisation's.
 Usage:
     python benchmarks/loss_ruggedness.py --spec sweeps/tune_pendulum_velocity.toml \\
         --baselines docs/benchmarks/tuning_baselines_pendulum_pid_full.json
-(float64; about 5 minutes for the pendulum PID on 2 CPU cores.)
+(float64; about 5 minutes for the pendulum PID on 2 CPU cores.) For a spec whose variants
+already average a noise (the pendulum's, since 2026-12-21), `--noise 0` measures its own
+criterion only; `--baselines` takes several JSON files.
 """
 import argparse
 import json
@@ -39,7 +41,8 @@ def points(s, problem, baselines):
         raise ValueError(f"{path}: per-joint gains; this benchmark perturbs shared gains only")
     out = [(f"shipped {path.name}", group, {k: float(v[0]) for k, v in shared.items()})]
     groups = {S.group_name(g): g for g in problem.all_groups()}
-    for run in json.loads(Path(baselines).read_text()) if baselines else []:
+    runs = [run for name in baselines for run in json.loads(Path(name).read_text())]
+    for run in runs:
         for row in run["rows"][1:]:
             if row["params"] is not None:
                 out.append((row["method"], groups[row["group"]], row["params"]))
@@ -58,21 +61,28 @@ def spread(problem, group, centre, rel, n, rng):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--spec", required=True)
-    ap.add_argument("--baselines", default=None, help="a tuning_baselines.py --json file")
+    ap.add_argument("--baselines", nargs="*", default=[],
+                    help="tuning_baselines.py --json files (their methods' best points)")
     ap.add_argument("--rel", type=float, nargs="+", default=[0.02, 0.1])
     ap.add_argument("--samples", type=int, default=256)
-    ap.add_argument("--noise", type=float, default=1e-6, help="rad (0.01 count: pendulum)")
+    ap.add_argument("--noise", type=float, default=1e-6,
+                    help="rad (0.01 count: pendulum); 0: the spec's criterion only (a spec "
+                         "whose variants already average a noise)")
     ap.add_argument("--seeds", type=int, default=8)
     args = ap.parse_args(argv)
     s = search_run.load_search_spec(args.spec)
     problem, _ = search_run.build_problem(s)
-    noisy = perturbed_problem(s, problem, args.noise, args.seeds, "float64")
-    print(f"{args.spec}: {problem.n_variants} variants; noise-averaged: {noisy.n_variants} "
-          f"({args.seeds} draws of {args.noise:g} rad a variant); {args.samples} points a box")
+    criteria = [("spec's", problem)]
+    if args.noise > 0:
+        criteria.append(("noise-averaged",
+                         perturbed_problem(s, problem, args.noise, args.seeds, "float64")))
+        print(f"noise-averaged: {criteria[1][1].n_variants} variants ({args.seeds} draws of "
+              f"{args.noise:g} rad a variant)")
+    print(f"{args.spec}: {problem.n_variants} variants; {args.samples} points a box")
     print("| point | criterion | box | at point | min | p10 | median |")
     print("|---|---|---|---:|---:|---:|---:|")
     for label, group, params in points(s, problem, args.baselines):
-        for name, prob in (("spec's", problem), ("noise-averaged", noisy)):
+        for name, prob in criteria:
             for rel in args.rel:
                 t = time.time()
                 c, lo, p10, med = spread(prob, group, params, rel, args.samples,
