@@ -77,3 +77,25 @@ def test_readme_robot_velocity_luck_is_the_records():
     for quoted in ("103.36 (+15.2 %)", "88.47 (+4.3 %, still the best of the five",
                    "velocity edge is 16.8 % in expectation"):
         assert quoted in README, quoted
+
+
+NOISY_PID = _table("loss_ruggedness_pendulum_pid_noise_averaged.txt")
+
+
+def test_readme_ruggedness_of_the_noise_averaged_pendulum_criterion_is_the_record():
+    """'the box medians lie 0.02-0.41 % above the point (0.5-2.3 % before), and among 256
+    random points within +-2 % of the shipped gains one scores 0.011 % below the file
+    (Optuna's box: 0.015 % below)'; the tuners' order (0.07 % apart) is inside it."""
+    assert set(m for m, _ in NOISY_PID) == set(METHODS)
+    rise = [NOISY_PID[(m, "spec's")][3] / NOISY_PID[(m, "spec's")][0] - 1 for m in METHODS]
+    assert f"{100 * min(rise):.2f}-{100 * max(rise):.2f} %" == "0.02-0.41 %"
+    old = [PID[(m, "spec's")][3] / PID[(m, "spec's")][0] - 1 for m in METHODS]
+    assert f"{100 * min(old):.1f}-{100 * max(old):.1f} %" == "0.5-2.3 %"
+    shipped = NOISY_PID[("shipped", "spec's")][0]
+    below = {m: 100 * (1 - NOISY_PID[(m, "spec's")][1] / shipped) for m in ("shipped", "optuna-tpe")}
+    assert (f"{below['shipped']:.3f}", f"{below['optuna-tpe']:.3f}") == ("0.011", "0.015")
+    gap = 100 * (NOISY_PID[("optuna-tpe", "spec's")][0] / shipped - 1)
+    assert f"{gap:.2f}" == "0.07" and gap < 100 * max(rise)
+    for quoted in ("box medians lie 0.02-0.41 % above the point (0.5-2.3 % before)",
+                   "one scores 0.011 % below the file (Optuna's box: 0.015 % below)"):
+        assert quoted in README, quoted

@@ -67,6 +67,17 @@ def test_readme_pid_edges_on_the_robot_follow_from_the_files():
     assert _agrees(stated.group(1), position) and _agrees(stated.group(2), velocity)
 
 
+def test_readme_mpc_edge_on_the_pendulum_follows_from_the_files():
+    """'the MPC wins with the preview law (1722 against 2458, the PID 42.7 % worse)'."""
+    pid = _meta(ROWS["pendulum velocity, PID"])["criterion"]["loss"]
+    mpc = _meta(ROWS["pendulum velocity, MPC"])["criterion"]["loss"]
+    stated = re.search(r"the MPC wins with the preview law \(([0-9]+) against ([0-9]+), the PID "
+                       r"([0-9.]+) % worse\)", README.replace("\n", " "))
+    assert stated, "README no longer states the pendulum MPC's edge"
+    assert _agrees(stated.group(1), mpc) and _agrees(stated.group(2), pid)
+    assert _agrees(stated.group(3), 100 * (pid / mpc - 1))
+
+
 BASELINES = ROOT / "docs" / "benchmarks"
 VELOCITY_PID_RUNS = {  # README wording -> the benchmark's JSON (tuning_baselines.py --json)
     "box": "tuning_baselines_robot_velocity_pid_float64.json",
@@ -74,13 +85,15 @@ VELOCITY_PID_RUNS = {  # README wording -> the benchmark's JSON (tuning_baseline
 }
 
 
-def test_readme_robot_velocity_baselines_are_the_benchmarks_numbers():
-    """Every loss the README quotes for the float64 robot velocity PID baselines is in the
-    benchmark's recorded output (3 decimals, as printed), and the stated order holds."""
+def test_robot_velocity_reduced_baselines_are_the_benchmarks_numbers():
+    """Every loss docs/issue12_baselines.md quotes for the CPU-reduced float64 robot velocity
+    PID baselines (2026-12-18; the README summarises them) is in the benchmark's recorded
+    output (3 decimals, as printed), and the stated order holds."""
     import json
 
-    text = README[README.index("Robot velocity PID (CPU-reduced, 2,078 rollouts"):]
-    text = text[:text.index("**Pareto fronts**")]
+    doc = (ROOT / "docs" / "issue12_baselines.md").read_text()
+    text = doc[doc.index("## Robot velocity PID in float64 (2026-12-18)"):]
+    text = text[:text.index("## Robot velocity MPC in float64")]
     losses = {}
     for run, name in VELOCITY_PID_RUNS.items():
         for row in json.loads((BASELINES / name).read_text())[0]["rows"]:
@@ -88,7 +101,8 @@ def test_readme_robot_velocity_baselines_are_the_benchmarks_numbers():
             losses[(run, method)] = row["loss64"]
     quoted = {("box", "tuner"): "83.888", ("cmaes", "tuner"): "83.400",
               ("box", "cma-es"): "83.354", ("box", "nelder-mead"): "83.719",
-              ("box", "optuna-tpe"): "83.858", ("box", "grid"): "86.24", ("box", "random"): "85.90"}
+              ("box", "optuna-tpe"): "83.858", ("box", "grid"): "86.239",
+              ("box", "random"): "85.904"}
     for key, shown in quoted.items():
         assert shown in text, (key, shown)
         digits = len(shown.split(".")[1])
@@ -96,7 +110,7 @@ def test_readme_robot_velocity_baselines_are_the_benchmarks_numbers():
     # The CMA-ES baseline is the same in both runs (same seed and budget) and stays best.
     assert losses[("box", "cma-es")] == losses[("cmaes", "cma-es")]
     assert losses[("box", "cma-es")] < losses[("cmaes", "tuner")] < losses[("box", "nelder-mead")]
-    assert "0.06 % lower" in text
+    assert "0.06 % behind the CMA-ES baseline" in text
     assert abs(losses[("cmaes", "tuner")] / losses[("box", "cma-es")] - 1.0006) < 0.00005
 
 
@@ -117,9 +131,13 @@ FULL_BUDGET = {  # shipped file -> (baselines benchmarks at its search's budget,
     "tuned_mpc_robot_position.toml": (("tuning_baselines_robot_position_mpc_full_cmaes.json",
                                        "tuning_baselines_robot_position_mpc_full_optuna_grid"
                                        ".json"), False),
-    "tuned_pid_pendulum_velocity.toml": (("tuning_baselines_pendulum_pid_full.json",),
-                                         "Optuna's TPE"),
-    "tuned_mpc_pendulum_velocity.toml": (("tuning_baselines_pendulum_mpc_full.json",), False),
+    # The pendulum pair on its noise-averaged criterion (2026-12-21). On the deterministic one
+    # before it, Optuna's TPE beat the PID file (tuning_baselines_pendulum_pid_full.json).
+    "tuned_pid_pendulum_velocity.toml": (("tuning_baselines_pendulum_pid_noise_averaged.json",
+                                          "tuning_baselines_pendulum_pid_noise_averaged_2.json"),
+                                         False),
+    "tuned_mpc_pendulum_velocity.toml": (("tuning_baselines_pendulum_mpc_noise_averaged.json",),
+                                         False),
 }
 
 
@@ -127,8 +145,8 @@ FULL_BUDGET = {  # shipped file -> (baselines benchmarks at its search's budget,
 def test_full_budget_baselines_ran_against_the_shipped_file_and_readme_quotes_them(shipped):
     """The recorded full-budget benchmark is of the shipped file (its loss and its budget,
     so a re-installed file makes it stale), whether a baseline in it scores lower is what
-    the README says (a beaten file must be named: "Optuna's TPE beats the shipped file",
-    the pendulum PID since 2026-12-21; no robot file is beaten), and
+    the README says (a beaten file must be named: "<method> beats the shipped file"; none is
+    now, the deterministic pendulum PID was by Optuna's TPE until 2026-12-21), and
     the README quotes its losses (3 decimals, 2 above 100; 5 significant digits below 1, 4 below 0.01)."""
     import json
 
@@ -146,7 +164,7 @@ def test_full_budget_baselines_ran_against_the_shipped_file_and_readme_quotes_th
     used = meta["budget"]["rollouts"] + meta["budget"]["gradient_evaluations"]
     assert tuner["evaluations"] == used // out["variants"]
     text = README[README.index("At the shipped searches' own budget"):]
-    text = text[:text.index("The position PID file is new")].replace("\n", " ")
+    text = text[:text.index("**How much of a score is luck**")].replace("\n", " ")
     assert any(r["loss64"] < tuner["loss64"] for r in baselines) == bool(beaten)
     if beaten:  # the README names the baseline that beats the file
         assert f"{beaten} beats the shipped file" in text
