@@ -62,8 +62,8 @@ def position_step_fn(p: cable_robot.CableRobotParams, Hp, Ts: float | None = Non
                                   Ts, prediction="law")
 
     def step(state, inputs):
-        pos, quat, last, u_prev, y_pred = (state[0:3], state[3:7], state[7:13], state[13:19],
-                                           state[19:25])
+        pos, quat, last, u_prev, y_pred = (state[0:3], state[3:7], state[7:13],
+                                           state[13:19], state[19:25])
         theta, r, dr = inputs[0:6], inputs[6:12], inputs[12:18]
         theta_dot = (theta - last) / Ts
         M, h, (pos, quat), _ = cable_robot.model_from_joints(
