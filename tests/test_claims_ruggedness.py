@@ -99,3 +99,17 @@ def test_readme_ruggedness_of_the_noise_averaged_pendulum_criterion_is_the_recor
     for quoted in ("box medians lie 0.02-0.41 % above the point (0.5-2.3 % before)",
                    "one scores 0.011 % below the file (Optuna's box: 0.015 % below)"):
         assert quoted in README, quoted
+
+
+def test_readme_local_challenge_of_the_pendulum_pid_file_is_the_record():
+    """'From the pendulum PID file a local CMA-ES (512 evaluations a group, sigma 0.05) finds
+    nothing lower either (best 2460.76 against 2457.92)' (benchmarks/challenge_shipped.py)."""
+    import json
+
+    run = json.loads((RECORDS / "challenge_shipped_pendulum_pid_noise_averaged.json").read_text())[0]
+    shipped = (ROOT / "sweeps" / "paper" / "tuned_pid_pendulum_velocity.toml").read_text()
+    assert f"loss = {run['shipped_loss64']!r}" in shipped  # the challenge was of this file
+    assert not run["beaten"] and run["best_found64"] > run["shipped_loss64"]
+    assert all(row["evaluations"] == 512 for row in run["rows"])
+    quoted = f"best {run['best_found64']:.2f} against {run['shipped_loss64']:.2f}"
+    assert quoted == "best 2460.76 against 2457.92" and quoted in README
