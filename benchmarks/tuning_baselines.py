@@ -427,16 +427,22 @@ def run_problem(name, full, batch, seed, methods, referee=True, local=None, tune
                          wall_compile_s=time.perf_counter() - t0, params=res.best.params,
                          edges=res.edges)
         print(f"  tuner: {row['loss']:.6g}", flush=True)
-    rows, evals = [row], row["evaluations"]
     dtype = str(problem.batch.model.mass.dtype)
+    # A float64 criterion is its own referee: each row's re-check by
+    # `S.check` is already the float64 score.
+    own_referee = referee and dtype == "float64"
+    rows, evals = [], row["evaluations"]
+
+    def add(row):
+        if own_referee:
+            row["loss64"], row["feasible64"] = row["loss"], row["feasible"]
+        rows.append(row)
 
     def table(rows, partial=False):
-        if referee and dtype == "float64":
-            for r in rows:  # a float64 criterion is its own referee: the re-check above
-                r["loss64"], r["feasible64"] = r["loss"], r["feasible"]
         return dict(problem=name, spec=spec_path, duration=problem.cfg.duration, variants=N,
                     groups=len(groups), dtype=dtype, budget=budget.describe(), rows=rows,
                     **({"partial": True} if partial else {}))
+    add(row)
     print(f"  tuner budget: {row['eval_detail']} evaluations, {row['wall_compile_s']:.0f} s "
           f"with compile", flush=True)
     ev = Evaluator(problem, batch)
@@ -458,13 +464,13 @@ def run_problem(name, full, batch, seed, methods, referee=True, local=None, tune
                      and (e := problem.space[k].at_edge(v))}
             row.update(loss=ch.objective, feasible=ch.feasible, settled=ch.settled,
                        group=S.group_name(g), params=p, edges=edges, search_loss=st["best"])
-        rows.append(row)
+        add(row)
         print(f"  {m}: {row['loss']:.6g} ({row['evaluations']} evaluations, {wall:.1f} s + "
               f"{comp:.1f} s compile)", flush=True)
         if json_path:
             Path(json_path).write_text(json.dumps([table(rows, partial=True)], indent=1,
                                                   default=float))
-    if referee and dtype != "float64":  # (a float64 criterion is its own referee: `table`)
+    if referee and not own_referee:
         # The referee: every method's best point re-checked in float64 (same variants,
         # window and constraints). In float32, rounding differences between compiled
         # shapes flip encoder counts and move the loss by ~1-2 % (measured on the
