@@ -23,6 +23,7 @@ Usage:
   python benchmarks/closed_loop_vs_mujoco.py --batches 256 2048 16384
   python benchmarks/closed_loop_vs_mujoco.py --cpu-devices 1     # one XLA device
   python benchmarks/closed_loop_vs_mujoco.py --noise-draws       # + the loop drawing noise
+  python benchmarks/closed_loop_vs_mujoco.py --widths 0 128       # + one vmap a device, slices of 128
   JAXMPC_SMOKE=1 JAX_PLATFORMS=cpu python benchmarks/closed_loop_vs_mujoco.py
 """
 
@@ -43,7 +44,9 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _bench import SMOKE, batched_scenario, device_line  # noqa: E402
 
 from jaxmpc import rollout as ro  # noqa: E402
+from jaxmpc.core import batching  # noqa: E402
 from jaxmpc.core.devices import split_cpu  # noqa: E402
+from jaxmpc.sweep import variant_sharding  # noqa: E402
 
 
 def mujoco_runner(n: int, periods: int, threads: int):
@@ -83,17 +86,18 @@ def mujoco_runner(n: int, periods: int, threads: int):
     return run, substeps, pool.close
 
 
-def jax_runner(n: int, periods: int, sensor_noise: bool = False):
+def jax_runner(n: int, periods: int, sensor_noise: bool = False, width="default"):
     """(a function that runs the JAX closed loop once, its variant-steps): the batch
-    sharded over every device of JAX's default backend. No variant has sensor noise
-    (MuJoCo's side has no sensors), so by default the loop draws none; sensor_noise
-    draws it anyway (a zero-std draw per step, the loop before LoopConfig.sensor_noise)."""
+    sharded over every device of JAX's default backend and run as a sweep runs it
+    (`batching.batched_program`: on a CPU each device's rows in slices of `width`,
+    "default": jaxmpc's, None: one vmap). No variant has sensor noise (MuJoCo's side has
+    no sensors), so by default the loop draws none; sensor_noise draws it anyway (a
+    zero-std draw per step, the loop before LoopConfig.sensor_noise)."""
     cfg = ro.LoopConfig(plant="cable_robot", task="position", controller="mpc",
                         duration=periods * 2e-3, sensor_noise=sensor_noise)
-    mesh = jax.sharding.Mesh(np.asarray(jax.devices()), ("variants",))
-    sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("variants"))
+    sharding = variant_sharding()
     sc = jax.device_put(batched_scenario(ro.default_scenario(cfg), n), sharding)
-    f = jax.jit(jax.vmap(partial(ro.rollout, cfg)))
+    f = batching.batched_program(partial(ro.rollout, cfg), sharding, width)
     return lambda: jax.block_until_ready(f(sc)), n * cfg.n_steps
 
 
@@ -115,6 +119,10 @@ def main() -> None:
                     help="XLA CPU devices the JAX batch is sharded over (default: jaxmpc's)")
     ap.add_argument("--repeats", type=int, default=1 if SMOKE else 5)
     ap.add_argument("--no-mujoco", action="store_true")
+    ap.add_argument("--widths", type=int, nargs="*", default=[],
+                    help="also time the JAX loop with each device's rows in slices of these "
+                         "widths (`jaxmpc.core.batching`; 0: one vmap a device, the layout "
+                         "before), in the same alternation")
     ap.add_argument("--noise-draws", action="store_true",
                     help="also time the JAX loop drawing (zero) sensor noise each period, "
                          "in the same alternation (the loop before LoopConfig.sensor_noise)")
@@ -130,10 +138,14 @@ def main() -> None:
         t = time.perf_counter()
         j_run()
         first = time.perf_counter() - t
-        drawn = {}
+        drawn = {}  # label -> the other JAX loops, timed in the same alternation
         if args.noise_draws:
-            drawn["jax_noise"] = jax_runner(n, args.periods, sensor_noise=True)[0]
-            drawn["jax_noise"]()
+            drawn["drawing zero noise"] = jax_runner(n, args.periods, sensor_noise=True)[0]
+        for w in args.widths:
+            label = f"in slices of {w}" if w else "one vmap a device"
+            drawn[label] = jax_runner(n, args.periods, width=w or None)[0]
+        for run in drawn.values():
+            run()  # compile
         mujoco = {} if args.no_mujoco else {
             k: mujoco_runner(n, args.periods, k) for k in (args.threads, 2 * args.threads)}
         for run, _, _ in mujoco.values():
@@ -152,23 +164,24 @@ def main() -> None:
         best = max(rates, key=rates.get) if rates else None
         m = rates[best] if best else float("nan")
         sub = mujoco[best][1] if best else 0
-        jd = work / float(np.median(times["jax_noise"])) if drawn else None
-        rows.append((n, j, first, m, best, sub, jd))
+        extra = {k: work / float(np.median(times[k])) for k in drawn}
+        rows.append((n, j, first, m, best, sub, extra))
         print(f"  batch {n}: jax {j:.3e} v-steps/s"
-              + (f" ({jd:.3e} drawing noise)" if drawn else "") + ", mujoco "
+              + "".join(f" ({r:.3e} {k})" for k, r in extra.items()) + ", mujoco "
               + ", ".join(f"{r:.3e} ({k} threads)" for k, r in rates.items()) + " periods/s",
               flush=True)
     print()
     print(f"{'batch':>7} {'JAX closed loop':>16} {'MuJoCo C plant':>15} {'ratio':>6} "
           f"{'JAX first call [s]':>19}")
     print(f"{'':>7} {'[v-steps/s]':>16} {'[periods/s]':>15}")
-    for n, j, first, m, best, sub, jd in rows:
+    for n, j, first, m, best, sub, extra in rows:
         print(f"{n:>7} {j:>16.3e} {m:>15.3e} {j / m:>6.1f} {first:>19.1f}")
-        if jd is not None:
-            print(f"{'':>7} {jd:>16.3e} {'':>15} {jd / m:>6.1f}   (JAX drawing zero noise)")
+        for k, r in extra.items():
+            print(f"{'':>7} {r:>16.3e} {'':>15} {r / m:>6.1f}   (JAX {k})")
     if rows and rows[0][5]:
         print(f"(MuJoCo: RK4, {rows[0][5]} steps of {2 / rows[0][5]:g} ms per period, "
-              f"mujoco.rollout, the faster thread count; JAX: {n_dev} device(s))")
+              f"mujoco.rollout, the faster thread count; JAX: {n_dev} device(s), each "
+              f"device's rows in slices of {batching.default_width()} (None: one vmap))")
 
 
 if __name__ == "__main__":

@@ -111,7 +111,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="jaxmpc", description=__doc__.splitlines()[0],
         epilog="Environment: JAXMPC_CACHE_DIR (compile cache folder, 'off' disables it); "
                "JAXMPC_CPU_DEVICES (XLA CPU devices that sweep, report and replay shard their "
-               "chunks over; default 2 per core, 'off' = 1).")
+               "chunks over; default 2 per core, 'off' = 1); JAXMPC_VMAP_WIDTH (variants a "
+               "device runs at once, in sequential slices; default 256 on a CPU, 'off' = "
+               "all of its chunk).")
     parser.add_argument("--no-cache", action="store_true",
                         help="no persistent compilation cache (default: $JAXMPC_CACHE_DIR, "
                              "else ~/.cache/jaxmpc; JAXMPC_CACHE_DIR=off also disables it)")
@@ -183,12 +185,14 @@ def main(argv: list[str] | None = None) -> int:
     """Runs one subcommand; returns the exit status (2 for any input or output error)."""
     args = build_parser().parse_args(argv)
     from jaxmpc.core.cache import enable_compile_cache
+    from jaxmpc.core.batching import environment_width
     from jaxmpc.core.devices import split_cpu
 
     enable_compile_cache(enabled=not args.no_cache)
     try:
         if getattr(args, "sharded", False):  # sweeps and their replays shard their chunks
             split_cpu()  # before any JAX operation; $JAXMPC_CPU_DEVICES overrides
+            environment_width()  # $JAXMPC_VMAP_WIDTH checked before any work
         return int(args.func(args) or 0)
     except (ValueError, OSError) as e:  # SpecError and OutputError are ValueErrors
         print(f"jaxmpc: error: {e}", file=sys.stderr)

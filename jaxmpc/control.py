@@ -21,7 +21,6 @@ import jax.numpy as jnp
 
 from jaxmpc import mpc, pid
 from jaxmpc.core import linalg
-from jaxmpc.mpc.common import currents
 
 TASKS = ("velocity", "position")
 DISTURBANCE_MODES = ("prediction", "parallel")
@@ -135,7 +134,7 @@ def mpc_controller(
         vmap a conditional would run both branches anyway), or "law" the law's own
         acceleration unless the clip acted, solving only then (`lax.cond`: one
         robot, the latency path `jaxmpc.realtime`; the linear position law (30)
-        only, whose acceleration `mpc.position_acceleration` gives).
+        only, whose acceleration `mpc.position_law` returns with u).
     """
     if task not in TASKS:
         raise ValueError(f"task: got {task!r}; expected one of {TASKS}")
@@ -189,9 +188,9 @@ def mpc_controller(
             u = jnp.clip(law(obs, target, d, u_prev), -u_max, u_max)
             return u, _model_acceleration(obs, K_tau, u)
         r_pos = target.future_pos[0]
-        a_law = mpc.position_acceleration(obs.q, obs.qd, r_pos, r_pos - target.pos, d,
-                                          params.Hp, Ts, predictor=predictor)
-        u_law = currents(obs.M, obs.h_n, K, a_law)  # = mpc.position_control(...)
+        u_law, a_law = mpc.position_law(obs.M, obs.h_n, K, obs.q, obs.qd, r_pos,
+                                        r_pos - target.pos, d, params.Hp, Ts,
+                                        predictor=predictor)
         u = jnp.clip(u_law, -u_max, u_max)
         a = jax.lax.cond(jnp.any(u != u_law), lambda: _model_acceleration(obs, K_tau, u),
                          lambda: a_law)

@@ -597,3 +597,17 @@ def test_position_law_refuses_a_vector_of_another_joint_count_than_M(name):
         mpc.position_control(**_pos_args(p, **{name: short[name]}))
     with pytest.raises(ValueError, match=r"q: got shape \(5,\); expected \(6,\)"):
         mpc.position_control(**_pos_args(p, **short))
+
+
+def test_position_law_returns_the_law_and_its_acceleration_under_the_same_checks():
+    """`position_law` is `position_control`'s u with the acceleration a it asks of the
+    model (M a = K_tau u - h_N); the controller's `prediction="law"` path reads both
+    from it, so it gets the same shape checks."""
+    p = _problem(0, 6)
+    args = _pos_args(p)
+    u, a = mpc.position_law(**args)
+    np.testing.assert_array_equal(u, mpc.position_control(**args))
+    np.testing.assert_allclose(args["M"] @ a, args["K_tau"] @ u - args["h_n"], rtol=1e-12,
+                               atol=1e-12)  # float64, one 6x6 product: round-off
+    with pytest.raises(ValueError, match=r"q: got shape \(5,\); expected \(6,\)"):
+        mpc.position_law(**_pos_args(p, q=np.asarray(p["q"])[:5]))

@@ -217,6 +217,29 @@ def test_sharded_over_four_cpu_devices_matches_one(tmp_path):
     pd.testing.assert_frame_equal(a, b, check_exact=False, rtol=1e-12)
 
 
+def test_sliced_rows_on_four_devices_match_one_vmap_on_one(tmp_path):
+    # JAXMPC_VMAP_WIDTH (jaxmpc.core.batching): 16 rows a chunk over 4 devices, each
+    # device's 4 rows run as 2 sequential slices of 2 (shard_map + lax.map), against
+    # one vmap over all 16 on one device.
+    spec_path = _write(tmp_path, SPEC.replace("chunk_size = 4", "chunk_size = 16"))
+    x64 = {"JAX_ENABLE_X64": "1"}
+    for n, width in ((4, "3"), (1, "off")):
+        done = _cli_sweep(spec_path, tmp_path / str(n),
+                          {"JAXMPC_CPU_DEVICES": str(n), "JAXMPC_VMAP_WIDTH": width, **x64})
+        assert done.returncode == 0, done.stderr
+    a = pd.read_parquet(tmp_path / "4" / "tiny" / "results.parquet")
+    b = pd.read_parquet(tmp_path / "1" / "tiny" / "results.parquet")
+    # A shorter batch may vectorise reductions differently: float64 ulps.
+    pd.testing.assert_frame_equal(a, b, check_exact=False, rtol=1e-12)
+
+
+def test_a_bad_vmap_width_is_refused_before_any_work(tmp_path):
+    done = _cli_sweep(_write(tmp_path), tmp_path / "out", {"JAXMPC_VMAP_WIDTH": "wide"})
+    assert done.returncode == 2
+    assert "JAXMPC_VMAP_WIDTH" in done.stderr and "'off'" in done.stderr
+    assert not (tmp_path / "out").exists()
+
+
 @pytest.mark.parametrize("value", ["0", "many", "100000"])
 def test_a_bad_cpu_device_count_is_refused_before_any_work(tmp_path, value):
     done = _cli_sweep(_write(tmp_path), tmp_path / "out", {"JAXMPC_CPU_DEVICES": value})

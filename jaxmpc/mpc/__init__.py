@@ -79,7 +79,7 @@ from jaxmpc.mpc.checks import (HP_MAX, PREDICTORS, SOLVERS, Predictor, check_con
 from jaxmpc.mpc.general import (general_position_control, general_velocity_control,
                                 prediction_weights)
 from jaxmpc.mpc.laws import (coefficients, position_acceleration, position_control,
-                             position_control_preview, velocity_control,
+                             position_control_preview, position_law, velocity_control,
                              velocity_control_preview)
 
 __all__ = [
@@ -87,6 +87,7 @@ __all__ = [
     "check_max_horizon", "check_sampling_period", "check_torque_constant", "check_weights",
     "coefficients", "general_position_control", "general_velocity_control",
     "horizon_is_valid", "position_acceleration", "position_control", "position_control_preview",
+    "position_law",
     "prediction_weights",
     "velocity_control", "velocity_control_preview",
 ]

@@ -106,22 +106,30 @@ def position_control(
     """
     if r_future is not None:
         return position_control_preview(M, h_n, K_tau, q, qd, r_future, d, Hp, Ts)
+    return position_law(M, h_n, K_tau, q, qd, r, dr, d, Hp, Ts, predictor=predictor)[0]
+
+
+def position_law(M, h_n, K_tau, q, qd, r, dr, d, Hp, Ts, *,
+                 predictor: Predictor = "published") -> tuple[jax.Array, jax.Array]:
+    """Law (30) with the acceleration it asks of the model: (u (n,) [A], a (n,)
+    [rad/s^2]), u = K_tau^-1 (h_N + M a), arguments as in `position_control` (which is
+    this law's u). Unless u is clipped afterwards, a is the model's own prediction
+    M^-1 (K_tau u - h_N) of u, so a caller that wants it needs no solve
+    (`control.mpc_controller(..., prediction="law")`)."""
     check_predictor(predictor)
     n = check_model(M, h_n, K_tau)
     check_vector_shapes(n, q=q, qd=qd, r=r, dr=dr, d=d)  # against M's n joints
     dtype = float_dtype(M, h_n, q, qd, r, dr, d)
     q, qd, r, dr, d = (jnp.asarray(x, dtype) for x in (q, qd, r, dr, d))
-    return currents(M, h_n, K_tau, position_acceleration(q, qd, r, dr, d, Hp, Ts,
-                                                         predictor=predictor))
+    a = position_acceleration(q, qd, r, dr, d, Hp, Ts, predictor=predictor)
+    return currents(M, h_n, K_tau, a), a
 
 
 def position_acceleration(q, qd, r, dr, d, Hp, Ts, *,
                           predictor: Predictor = "published") -> jax.Array:
     """The joint acceleration a [rad/s^2] that law (30) asks of the model, before
     `position_control` maps it to u = K_tau^-1 (h_N + M a): the minimiser of J over
-    a, which needs no model terms. A caller that also wants the model's prediction
-    M^-1 (K_tau u - h_N) of an unclipped u has it here without a solve
-    (`realtime.position_step_fn`).
+    a, which needs no model terms (`position_law` returns it with u).
 
     Args: q, qd, r, dr, d, Hp, Ts, predictor as in `position_control`.
     Returns:

@@ -32,6 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxmpc import rollout as ro
+from jaxmpc.core.batching import batched_program, default_width
 from jaxmpc.core.cache import exported
 from jaxmpc.core.devices import usable_cores
 from jaxmpc.io import results as store
@@ -155,11 +156,14 @@ def variant_sharding() -> jax.sharding.NamedSharding:
     return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("variants"))
 
 
-def make_chunk_runner(spec: SweepSpec, cfg: ro.LoopConfig, base: ro.Scenario | None = None):
-    """One jitted, vmapped function {axis: (C,)} -> Metrics (C, ...), compiled once;
+def make_chunk_runner(spec: SweepSpec, cfg: ro.LoopConfig, base: ro.Scenario | None = None,
+                      sharding=None):
+    """One jitted, batched function {axis: (C,)} -> Metrics (C, ...), compiled once: split
+    over `sharding`'s devices and, on a CPU, run in slices (`jaxmpc.core.batching`);
     `base`: the spec's `base_scenario` (computed when None)."""
     base = base_scenario(spec, cfg) if base is None else base
-    return jax.jit(jax.vmap(lambda values: ro.rollout(cfg, build_scenario(spec, cfg, base, values))))
+    return batched_program(lambda values: ro.rollout(cfg, build_scenario(spec, cfg, base, values)),
+                           sharding)
 
 
 def program_key(spec: SweepSpec, cfg: ro.LoopConfig, base: ro.Scenario | None = None) -> str:
@@ -175,7 +179,7 @@ def program_key(spec: SweepSpec, cfg: ro.LoopConfig, base: ro.Scenario | None = 
         x = np.asarray(x)
         digest.update(f"{x.dtype}{x.shape}".encode())
         digest.update(x.tobytes())
-    return repr((repr(cfg), spec.plant, spec.seed, digest.hexdigest()))
+    return repr((repr(cfg), spec.plant, spec.seed, digest.hexdigest(), default_width()))
 
 
 def program_of(job: Job) -> tuple:
@@ -197,7 +201,8 @@ def job_program(spec: SweepSpec, job: Job, chunk: int, sharding=None, **changes)
     cfg = loop_config(spec, job.controller, job.static, **changes)
     values = chunk_values(spec, job.padded(chunk), sharding)
     base = base_scenario(spec, cfg)
-    return make_chunk_runner(spec, cfg, base), values, cfg, program_key(spec, cfg, base)
+    return (make_chunk_runner(spec, cfg, base, sharding), values, cfg,
+            program_key(spec, cfg, base))
 
 
 def compile_runners(spec: SweepSpec, jobs: list[Job], chunk: int, sharding=None,
