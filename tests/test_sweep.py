@@ -195,9 +195,9 @@ def test_sigkill_then_resume_is_bit_identical(tmp_path):
     pd.testing.assert_frame_equal(a, b, check_exact=True)
 
 
-def _cli_sweep(spec_path, out, env):
-    cmd = [sys.executable, "-m", "jaxmpc.cli", "--no-cache", "sweep", str(spec_path), "--out",
-           str(out), "--quiet", "--no-replays"]
+def _cli_sweep(spec_path, out, env, cache=False):
+    cmd = [sys.executable, "-m", "jaxmpc.cli", *([] if cache else ["--no-cache"]), "sweep",
+           str(spec_path), "--out", str(out), "--quiet", "--no-replays"]
     return subprocess.run(cmd, env={**os.environ, **env}, capture_output=True, text=True)
 
 
@@ -220,15 +220,19 @@ def test_sharded_over_four_cpu_devices_matches_one(tmp_path):
 def test_sliced_rows_on_four_devices_match_one_vmap_on_one(tmp_path):
     # JAXMPC_VMAP_WIDTH (jaxmpc.core.batching): 16 rows a chunk over 4 devices, each
     # device's 4 rows run as 2 sequential slices of 2 (shard_map + lax.map), against
-    # one vmap over all 16 on one device.
+    # one vmap over all 16 on one device. The sliced sweep runs twice with a compile
+    # cache: the second from the stored traced (exported) shard_map programs.
     spec_path = _write(tmp_path, SPEC.replace("chunk_size = 4", "chunk_size = 16"))
-    x64 = {"JAX_ENABLE_X64": "1"}
-    for n, width in ((4, "3"), (1, "off")):
-        done = _cli_sweep(spec_path, tmp_path / str(n),
-                          {"JAXMPC_CPU_DEVICES": str(n), "JAXMPC_VMAP_WIDTH": width, **x64})
+    env = {"JAX_ENABLE_X64": "1", "JAXMPC_CACHE_DIR": str(tmp_path / "cache")}
+    runs = (("4", "3", True), ("4 again", "3", True), ("1", "off", False))
+    for name, width, cache in runs:
+        done = _cli_sweep(spec_path, tmp_path / name, {"JAXMPC_CPU_DEVICES": name.split()[0],
+                                                       "JAXMPC_VMAP_WIDTH": width, **env}, cache)
         assert done.returncode == 0, done.stderr
-    a = pd.read_parquet(tmp_path / "4" / "tiny" / "results.parquet")
-    b = pd.read_parquet(tmp_path / "1" / "tiny" / "results.parquet")
+    assert list((tmp_path / "cache" / "exports").glob("*.jaxexport"))
+    a, again, b = (pd.read_parquet(tmp_path / name / "tiny" / "results.parquet")
+                   for name, _, _ in runs)
+    pd.testing.assert_frame_equal(a, again, check_exact=True)  # the same program
     # A shorter batch may vectorise reductions differently: float64 ulps.
     pd.testing.assert_frame_equal(a, b, check_exact=False, rtol=1e-12)
 
