@@ -20,6 +20,7 @@ arithmetic shows in the last column.
 Usage:
   python benchmarks/cpu_devices.py                       # batch 2048, 1 2 4 8 devices
   python benchmarks/cpu_devices.py --devices 1 2 4 --widths 0 128 256
+  python benchmarks/cpu_devices.py --x64 --devices 1 2 --widths 0 256   # the tuner's precision
   python benchmarks/cpu_devices.py --batch 8192 --devices 1 4
   python benchmarks/cpu_devices.py --devices 2 4 --flags "" xla_cpu_use_thunk_runtime=false
   JAXMPC_SMOKE=1 python benchmarks/cpu_devices.py
@@ -44,13 +45,16 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _bench import SMOKE  # noqa: E402
 
 
-def worker(k: int, width: int, batch: int, periods: int, repeats: int, out: str) -> None:
-    """One process: k devices, slices of `width` rows (0: one vmap a device); writes
-    {seconds: [...], sse: [...]} to `out`."""
+def worker(k: int, width: int, batch: int, periods: int, repeats: int, out: str,
+           x64: bool = False) -> None:
+    """One process: k devices, slices of `width` rows (0: one vmap a device), float64 with
+    `x64`; writes {seconds: [...], sse: [...]} to `out`."""
     from jaxmpc.core.devices import split_cpu
 
     split_cpu(k)
     import jax
+
+    jax.config.update("jax_enable_x64", x64)
 
     from _bench import batched_scenario
     from jaxmpc import rollout as ro
@@ -85,17 +89,19 @@ def main() -> None:
     ap.add_argument("--flags", nargs="*", default=[""], help="XLA_FLAGS option sets")
     ap.add_argument("--rounds", type=int, default=1 if SMOKE else 3)
     ap.add_argument("--repeats", type=int, default=1 if SMOKE else 3)
+    ap.add_argument("--x64", action="store_true", help="float64 (the tuner's precision)")
     ap.add_argument("--worker", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--worker-width", type=int, default=0, help=argparse.SUPPRESS)
     ap.add_argument("--worker-out", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
         return worker(args.worker, args.worker_width, args.batch, args.periods, args.repeats,
-                      args.worker_out)
+                      args.worker_out, args.x64)
     counts = [k for k in args.devices if args.batch % k == 0]
     configs = [(k, w, f) for f in args.flags for k in counts for w in args.widths]
     cores = len(os.sched_getaffinity(0))
-    print(f"robot position MPC, batch {args.batch}, {args.periods} periods, float32, {cores} "
+    print(f"robot position MPC, batch {args.batch}, {args.periods} periods, "
+          f"{'float64' if args.x64 else 'float32'}, {cores} "
           f"cores; one process per device count, {args.rounds} alternating rounds x "
           f"{args.repeats} runs")
     seconds = {c: [] for c in configs}
@@ -110,7 +116,8 @@ def main() -> None:
                 subprocess.run([sys.executable, __file__, "--worker", str(k), "--worker-width",
                                 str(w), "--worker-out",
                                 str(out), "--batch", str(args.batch), "--periods",
-                                str(args.periods), "--repeats", str(args.repeats)], check=True,
+                                str(args.periods), "--repeats", str(args.repeats),
+                                *(["--x64"] if args.x64 else [])], check=True,
                                stderr=subprocess.DEVNULL, env=env)
                 r = json.loads(out.read_text())
                 seconds[k, w, flags] += r["seconds"]

@@ -13,7 +13,7 @@ Results equal those of one vmap to round-off, not bit for bit: XLA vectorises a
 shorter batch differently (as it does for a different device count).
 
 Width, first match wins:
-  1. `width` passed in (None or 0: one vmap);
+  1. `width` passed in (None: one vmap);
   2. $JAXMPC_VMAP_WIDTH ("off" or 0: one vmap; else an integer in [1, MAX_WIDTH]);
   3. `DEFAULT_CPU_WIDTH` on a CPU, one vmap elsewhere.
 """
@@ -28,7 +28,8 @@ import jax
 import jax.numpy as jnp
 
 DEFAULT_CPU_WIDTH = 256
-"""Variants a slice on a CPU: 256 was the fastest of 128, 192, 256, 384, 512 (docs/issue13.md)."""
+"""Variants a slice on a CPU. One core: 256-384 ran fastest of 128 to 1,024 (3.6-4.0 us per
+variant-step, 4.95 at 512); both cores: 128 and 256 tie within the noise (docs/issue13.md)."""
 MAX_WIDTH = 1 << 24
 
 
