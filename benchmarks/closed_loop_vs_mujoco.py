@@ -1,8 +1,10 @@
 """Robot closed loop in JAX against MuJoCo C's open-loop plant, one process.
 
-JAX: `jit(vmap(rollout))` of the cable robot under position MPC (encoder, FK,
-model terms, law (30), RK4 x substeps plant, metrics), float32, a batch of
-variants (plant and model mass +-10 %, Hp 4..24), on JAX's default device.
+JAX: `rollout` of the cable robot under position MPC (encoder, FK, model terms,
+law (30), RK4 x substeps plant, metrics), float32, a batch of variants (plant and
+model mass +-10 %, Hp 4..24) on JAX's default backend, batched as a sweep's chunk is
+(`jaxmpc.core.batching.batched_program`: sharded over the devices, on a CPU each
+device's rows in slices).
 
 MuJoCo C: `mujoco.rollout.rollout` of the exported robot MJCF
 (`jaxmpc.plants.mjx.cable_robot_model`: RK4, timestep T_s / substeps = 1 ms,

@@ -184,8 +184,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Runs one subcommand; returns the exit status (2 for any input or output error)."""
     args = build_parser().parse_args(argv)
-    from jaxmpc.core.cache import enable_compile_cache
     from jaxmpc.core.batching import environment_width
+    from jaxmpc.core.cache import enable_compile_cache
     from jaxmpc.core.devices import split_cpu
 
     enable_compile_cache(enabled=not args.no_cache)

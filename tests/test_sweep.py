@@ -230,6 +230,9 @@ def test_sliced_rows_on_four_devices_match_one_vmap_on_one(tmp_path):
                                                        "JAXMPC_VMAP_WIDTH": width, **env}, cache)
         assert done.returncode == 0, done.stderr
     assert list((tmp_path / "cache" / "exports").glob("*.jaxexport"))
+    widths = [json.loads((tmp_path / name / "tiny" / "meta.json").read_text())["vmap_width"]
+              for name, _, _ in runs]
+    assert widths == [3, 3, None]  # the variable reached the runs (and is recorded)
     a, again, b = (pd.read_parquet(tmp_path / name / "tiny" / "results.parquet")
                    for name, _, _ in runs)
     pd.testing.assert_frame_equal(a, again, check_exact=True)  # the same program

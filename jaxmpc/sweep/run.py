@@ -313,7 +313,7 @@ def _metadata(spec: SweepSpec, chunk: int) -> dict:
             "gains_files": gains_files, "name": spec.name, "gains": describe_gains(spec),
             "seed": spec.seed, "n_variants": spec.n_variants,
             "controllers": list(spec.controllers), "chunk_size": chunk,
-            "backend": spec.backend}
+            "backend": spec.backend, "vmap_width": default_width()}
 
 
 def _prepare(out: Path, spec: SweepSpec, chunk: int, resume: bool, force: bool,
