@@ -4,7 +4,10 @@ each without noise and with a sub-count encoder noise (1e-7 rad = 1.3e-4 counts,
 variant) that only moves which quantiser level a reading lands on.
 
 Usage: python benchmarks/tension_margin.py   (about 15 minutes on 2 CPU cores)
+       python benchmarks/tension_margin.py --noise 7.67e-6 --seeds 4 --dtypes float64
+           # 0.01 count, 4 draws a payload: the noise-averaged criterion's variants
 """
+import argparse
 import sys
 import time
 from pathlib import Path
@@ -44,15 +47,24 @@ def perturbed_problem(s: dict, problem0: S.Problem, noise: float, seeds: int,
                      problem0.objective, problem0.constraints, problem0.fixed)
 
 
-def main() -> None:
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--noise", type=float, default=NOISE,
+                    help=f"encoder noise std [rad] (default {NOISE:g}: 1.3e-4 counts)")
+    ap.add_argument("--seeds", type=int, default=8, help="noise draws a variant (default 8)")
+    ap.add_argument("--dtypes", nargs="+", default=["float64", "float32"],
+                    choices=["float64", "float32"])
+    args = ap.parse_args(argv)
+    if not args.noise > 0 or args.seeds < 1:
+        ap.error(f"--noise must be > 0 rad (got {args.noise}) and --seeds >= 1 (got {args.seeds})")
     for spec_path in SPECS:
         s = search_run.load_search_spec(spec_path)
         problem0, _ = search_run.build_problem(s)
         params, group, path = shipped_point(s, problem0)
-        for dtype in ("float64", "float32"):
-            for noise in (0.0, NOISE):
+        for dtype in args.dtypes:
+            for noise in (0.0, args.noise):
                 t = time.time()
-                prob = perturbed_problem(s, problem0, noise, 8, dtype)
+                prob = perturbed_problem(s, problem0, noise, args.seeds, dtype)
                 ch = S.check(prob, group, params)
                 mt = np.asarray(ch.min_tension)
                 print(f"{path.name} {dtype} noise {noise:g}: min tension per variant "

@@ -1,0 +1,55 @@
+"""The README's statement that the shipped robot position files break their tension floor
+under a hundredth of an encoder count of noise follows from the recorded
+`benchmarks/tension_margin.py --noise 7.67e-6 --seeds 4 --dtypes float64` output
+(docs/benchmarks/tension_margin_robot_position_001count.txt).
+
+No rollout is run: the record is the benchmark's output (the shipped files' check on their
+tuning variants, noise-free and through 4 draws a payload); what is checked is that the
+README's numbers are the record's and that the record is of today's shipped files (its
+noise-free objective is the one each file records)."""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).parents[1]
+README = " ".join((ROOT / "README.md").read_text().split())
+RECORD = ROOT / "docs" / "benchmarks" / "tension_margin_robot_position_001count.txt"
+LINE = re.compile(r"(tuned_\w+)\.toml float64 noise (\S+): min tension per variant .*? N "
+                  r"\(min (\S+)\); objective (\S+); feasible (True|False)")
+FILE_RTOL = 1e-4  # the record is a re-check under today's code of the file's recorded loss
+
+
+def _record() -> dict:
+    """{(file, noisy): (min tension [N], objective, feasible)}."""
+    out = {}
+    for m in LINE.finditer(" ".join(RECORD.read_text().split())):
+        out[(m.group(1), float(m.group(2)) > 0)] = (float(m.group(3)), float(m.group(4)),
+                                                    m.group(5) == "True")
+    return out
+
+
+def test_the_record_is_of_the_shipped_files():
+    rec = _record()
+    for name in ("tuned_pid_robot_position", "tuned_mpc_robot_position"):
+        meta = tomllib.loads((ROOT / "sweeps" / "paper" / f"{name}.toml").read_text())["metadata"]
+        tension, objective, feasible = rec[(name, False)]
+        assert objective == pytest.approx(meta["criterion"]["loss"], rel=FILE_RTOL)
+        assert feasible and tension >= meta["constraints"]["tension_floor"]
+
+
+def test_readme_tension_floor_under_a_hundredth_count_is_the_record():
+    rec = _record()
+    pid, mpc = rec[("tuned_pid_robot_position", True)], rec[("tuned_mpc_robot_position", True)]
+    assert not pid[2] and not mpc[2]  # both infeasible under the noise
+    assert (f"{pid[0]:.3f}", f"{mpc[0]:.3f}") == ("-0.068", "-0.085")
+    assert "PID −0.068 N, MPC −0.085 N" in README and "(−0.085 N MPC, −0.068 N PID;" in README
+    rise = {name: rec[(name, True)][1] / rec[(name, False)][1] - 1
+            for name in ("tuned_pid_robot_position", "tuned_mpc_robot_position")}
+    assert (f"{100 * rise['tuned_pid_robot_position']:.1f}",
+            f"{100 * rise['tuned_mpc_robot_position']:.1f}") == ("22.8", "1.0")
+    assert "the PID's loss rises 22.8 %, the MPC's 1.0 %" in README
