@@ -53,3 +53,20 @@ def test_readme_tension_floor_under_a_hundredth_count_is_the_record():
     assert (f"{100 * rise['tuned_pid_robot_position']:.1f}",
             f"{100 * rise['tuned_mpc_robot_position']:.1f}") == ("22.8", "1.0")
     assert "the PID's loss rises 22.8 %, the MPC's 1.0 %" in README
+
+
+SEVENTH = {c: ROOT / "docs" / "benchmarks" / f"seventh_search_robot_position_{c}.toml"
+           for c in ("pid", "mpc")}  # the seventh search's tuned.toml files (not installed)
+
+
+def test_readme_seventh_search_numbers_are_its_files():
+    """'PID 0.0024582, MPC 0.0214626, the PID's edge 8.7x': the records of the noise-averaged
+    position searches, each feasible on all of its 8 variants (4 draws a payload)."""
+    meta = {c: tomllib.loads(p.read_text())["metadata"] for c, p in SEVENTH.items()}
+    for m in meta.values():
+        assert m["constraints"]["feasible"] and m["criterion"]["variants"] == 8
+        assert m["constraints"]["min_tension"] >= m["constraints"]["tension_floor"]
+    pid, mpc = meta["pid"]["criterion"]["loss"], meta["mpc"]["criterion"]["loss"]
+    assert (f"{pid:.5g}", f"{mpc:.6g}", f"{mpc / pid:.1f}") == ("0.0024582", "0.0214626", "8.7")
+    assert "PID 0.0024582, MPC 0.0214626, the PID's edge 8.7x" in README
+    assert "the PID still wins, by 8.7×" in README
