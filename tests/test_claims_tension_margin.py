@@ -21,6 +21,7 @@ README = " ".join((ROOT / "README.md").read_text().split())
 RECORD = ROOT / "docs" / "benchmarks" / "tension_margin_robot_position_001count.txt"
 LINE = re.compile(r"(tuned_\w+)\.toml float64 noise (\S+): min tension per variant .*? N "
                   r"\(min (\S+)\); objective (\S+); feasible (True|False)")
+FILES = ("tuned_pid_robot_position", "tuned_mpc_robot_position")  # sweeps/paper/<name>.toml
 FILE_RTOL = 1e-4  # the record is a re-check under today's code of the file's recorded loss
 
 
@@ -35,7 +36,7 @@ def _record() -> dict:
 
 def test_the_record_is_of_the_shipped_files():
     rec = _record()
-    for name in ("tuned_pid_robot_position", "tuned_mpc_robot_position"):
+    for name in FILES:
         meta = tomllib.loads((ROOT / "sweeps" / "paper" / f"{name}.toml").read_text())["metadata"]
         tension, objective, feasible = rec[(name, False)]
         assert objective == pytest.approx(meta["criterion"]["loss"], rel=FILE_RTOL)
@@ -44,14 +45,13 @@ def test_the_record_is_of_the_shipped_files():
 
 def test_readme_tension_floor_under_a_hundredth_count_is_the_record():
     rec = _record()
-    pid, mpc = rec[("tuned_pid_robot_position", True)], rec[("tuned_mpc_robot_position", True)]
+    pid, mpc = (rec[(name, True)] for name in FILES)
     assert not pid[2] and not mpc[2]  # both infeasible under the noise
     assert (f"{pid[0]:.3f}", f"{mpc[0]:.3f}") == ("-0.068", "-0.085")
     assert "PID −0.068 N, MPC −0.085 N" in README and "(−0.085 N MPC, −0.068 N PID;" in README
-    rise = {name: rec[(name, True)][1] / rec[(name, False)][1] - 1
-            for name in ("tuned_pid_robot_position", "tuned_mpc_robot_position")}
-    assert (f"{100 * rise['tuned_pid_robot_position']:.1f}",
-            f"{100 * rise['tuned_mpc_robot_position']:.1f}") == ("22.8", "1.0")
+    rise = tuple(f"{100 * (rec[(name, True)][1] / rec[(name, False)][1] - 1):.1f}"
+                 for name in FILES)
+    assert rise == ("22.8", "1.0")
     assert "the PID's loss rises 22.8 %, the MPC's 1.0 %" in README
 
 

@@ -294,7 +294,7 @@ def test_fuzzed_files_give_a_result_or_the_one_error(tmp_path, kind, data):
     for _ in range(data.draw(st.integers(1, 3))):
         new_key = st.just((data.draw(TEXT),))
         paths = list(_paths(tree))  # empty once earlier draws deleted every table
-        path = data.draw(st.sampled_from(paths) | new_key if paths else new_key)
+        path = data.draw((st.sampled_from(paths) | new_key) if paths else new_key)
         tree = _mutate(tree, path, data.draw(VALUES | st.just(DELETE)))
     try:
         load(tmp_path, tree)
