@@ -6,6 +6,8 @@ variant) that only moves which quantiser level a reading lands on.
 Usage: python benchmarks/tension_margin.py   (about 15 minutes on 2 CPU cores)
        python benchmarks/tension_margin.py --noise 7.67e-6 --seeds 4 --dtypes float64
            # 0.01 count, 4 draws a payload: the noise-averaged criterion's variants
+       python benchmarks/tension_margin.py --noise 7.67e-6 --seeds 8 --seed 1 --dtypes float64
+           # 8 draws the search never saw (variant seed 1)
 """
 import argparse
 import sys
@@ -31,16 +33,17 @@ NOISE = 1e-7  # rad: 1.3e-4 encoder counts
 
 
 def perturbed_problem(s: dict, problem0: S.Problem, noise: float, seeds: int,
-                      dtype: str) -> S.Problem:
+                      dtype: str, seed: int | None = None) -> S.Problem:
     """The spec's tuning problem with every variant read by encoders with `noise` rad of
-    Gaussian noise, `seeds` draws a variant (noise 0: the spec's own variants), in
-    `dtype`. Same ranges, groups, loss, objective and constraints."""
+    Gaussian noise, `seeds` draws a variant from variant seed `seed` (None: the spec's;
+    another seed gives draws the search never saw), in `dtype` (noise 0: the spec's own
+    variants). Same ranges, groups, loss, objective and constraints."""
     spec = s["spec"]
-    cfg = spec.cfg.replace(sensor_noise=noise > 0)
     vs = spec.variants
+    cfg = spec.cfg.replace(sensor_noise=noise > 0 or spec.cfg.sensor_noise)
     if noise:
         vs = variants.VariantSpec(vs.plant, {**vs.grid, "sensor.noise_std": (noise,)},
-                                  vs.random, seeds, vs.seed)
+                                  vs.random, seeds, vs.seed if seed is None else seed)
     base = cast(ro.default_scenario(cfg, seed=vs.seed), jnp.dtype(dtype))
     batch, _ = variants_from_spec(cfg, vs, base)
     return S.Problem(cfg, batch, problem0.space, problem0.groups, problem0.loss,
@@ -52,6 +55,8 @@ def main(argv=None) -> None:
     ap.add_argument("--noise", type=float, default=NOISE,
                     help=f"encoder noise std [rad] (default {NOISE:g}: 1.3e-4 counts)")
     ap.add_argument("--seeds", type=int, default=8, help="noise draws a variant (default 8)")
+    ap.add_argument("--seed", type=int, default=None,
+                    help="variant seed of the noisy draws (default: the spec's own)")
     ap.add_argument("--dtypes", nargs="+", default=["float64", "float32"],
                     choices=["float64", "float32"])
     args = ap.parse_args(argv)
@@ -64,7 +69,7 @@ def main(argv=None) -> None:
         for dtype in args.dtypes:
             for noise in (0.0, args.noise):
                 t = time.time()
-                prob = perturbed_problem(s, problem0, noise, args.seeds, dtype)
+                prob = perturbed_problem(s, problem0, noise, args.seeds, dtype, args.seed)
                 ch = S.check(prob, group, params)
                 mt = np.asarray(ch.min_tension)
                 print(f"{path.name} {dtype} noise {noise:g}: min tension per variant "

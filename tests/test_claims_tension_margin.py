@@ -1,12 +1,14 @@
-"""The README's statement that the shipped robot position files break their tension floor
-under a hundredth of an encoder count of noise follows from the recorded
+"""The README's statement that the robot position files searched on one noise-free
+realisation (the sixth search's, shipped until 2026-12-21) break their tension floor under a
+hundredth of an encoder count of noise follows from the recorded
 `benchmarks/tension_margin.py --noise 7.67e-6 --seeds 4 --dtypes float64` output
-(docs/benchmarks/tension_margin_robot_position_001count.txt).
+(docs/benchmarks/tension_margin_robot_position_001count.txt), and the seventh search's
+numbers, which the README quotes, are the shipped files'.
 
-No rollout is run: the record is the benchmark's output (the shipped files' check on their
-tuning variants, noise-free and through 4 draws a payload); what is checked is that the
-README's numbers are the record's and that the record is of today's shipped files (its
-noise-free objective is the one each file records)."""
+No rollout is run: the record is the benchmark's output (the files' check on their tuning
+variants, noise-free and through 4 draws a payload); what is checked is that the README's
+numbers are the record's and that the record is of the files it names (its noise-free
+objective is the one each file records)."""
 
 from __future__ import annotations
 
@@ -21,7 +23,10 @@ README = " ".join((ROOT / "README.md").read_text().split())
 RECORD = ROOT / "docs" / "benchmarks" / "tension_margin_robot_position_001count.txt"
 LINE = re.compile(r"(tuned_\w+)\.toml float64 noise (\S+): min tension per variant .*? N "
                   r"\(min (\S+)\); objective (\S+); feasible (True|False)")
-FILES = ("tuned_pid_robot_position", "tuned_mpc_robot_position")  # sweeps/paper/<name>.toml
+FILES = ("tuned_pid_robot_position", "tuned_mpc_robot_position")  # as the record names them
+REPLACED = {name: ROOT / "docs" / "benchmarks" / f"sixth_search_robot_position_{c}.toml"
+            for name, c in zip(FILES, ("pid", "mpc"))}  # the files the record checked
+SHIPPED = {c: ROOT / "sweeps" / "paper" / f"tuned_{c}_robot_position.toml" for c in ("pid", "mpc")}
 FILE_RTOL = 1e-4  # the record is a re-check under today's code of the file's recorded loss
 
 
@@ -34,10 +39,10 @@ def _record() -> dict:
     return out
 
 
-def test_the_record_is_of_the_shipped_files():
+def test_the_record_is_of_the_replaced_files():
     rec = _record()
     for name in FILES:
-        meta = tomllib.loads((ROOT / "sweeps" / "paper" / f"{name}.toml").read_text())["metadata"]
+        meta = tomllib.loads(REPLACED[name].read_text())["metadata"]
         tension, objective, feasible = rec[(name, False)]
         assert objective == pytest.approx(meta["criterion"]["loss"], rel=FILE_RTOL)
         assert feasible and tension >= meta["constraints"]["tension_floor"]
@@ -52,17 +57,14 @@ def test_readme_tension_floor_under_a_hundredth_count_is_the_record():
     rise = tuple(f"{100 * (rec[(name, True)][1] / rec[(name, False)][1] - 1):.1f}"
                  for name in FILES)
     assert rise == ("22.8", "1.0")
-    assert "the PID's loss rises 22.8 %, the MPC's 1.0 %" in README
+    assert "the PID's loss rose 22.8 %, the MPC's 1.0 %" in README
 
 
-SEVENTH = {c: ROOT / "docs" / "benchmarks" / f"seventh_search_robot_position_{c}.toml"
-           for c in ("pid", "mpc")}  # the seventh search's tuned.toml files (not installed)
-
-
-def test_readme_seventh_search_numbers_are_its_files():
-    """'PID 0.0024582, MPC 0.0214626, the PID's edge 8.7x': the records of the noise-averaged
-    position searches, each feasible on all of its 8 variants (4 draws a payload)."""
-    meta = {c: tomllib.loads(p.read_text())["metadata"] for c, p in SEVENTH.items()}
+def test_readme_seventh_search_numbers_are_the_shipped_files():
+    """'PID 0.0024582, MPC 0.0214626, the PID's edge 8.7x': the shipped files of the
+    noise-averaged position searches, each feasible on all of its 8 variants (4 draws a
+    payload)."""
+    meta = {c: tomllib.loads(p.read_text())["metadata"] for c, p in SHIPPED.items()}
     for m in meta.values():
         assert m["constraints"]["feasible"] and m["criterion"]["variants"] == 8
         assert m["constraints"]["min_tension"] >= m["constraints"]["tension_floor"]
