@@ -20,8 +20,10 @@ import pytest
 
 ROOT = Path(__file__).parents[1]
 README = " ".join((ROOT / "README.md").read_text().split())
-RECORD = ROOT / "docs" / "benchmarks" / "tension_margin_robot_position_001count.txt"
-LINE = re.compile(r"(tuned_\w+)\.toml float64 noise (\S+): min tension per variant .*? N "
+RECORDS = ROOT / "docs" / "benchmarks"
+BEFORE = RECORDS / "tension_margin_robot_position_001count.txt"  # the sixth search's files
+UNSEEN = RECORDS / "tension_margin_robot_position_unseen_draws.txt"  # the shipped files
+LINE = re.compile(r"(tuned_\w+)\.toml float64 noise (\S+): min tension per variant \[(.*?)\] N "
                   r"\(min (\S+)\); objective (\S+); feasible (True|False)")
 FILES = ("tuned_pid_robot_position", "tuned_mpc_robot_position")  # as the record names them
 REPLACED = {name: ROOT / "docs" / "benchmarks" / f"sixth_search_robot_position_{c}.toml"
@@ -30,26 +32,31 @@ SHIPPED = {c: ROOT / "sweeps" / "paper" / f"tuned_{c}_robot_position.toml" for c
 FILE_RTOL = 1e-4  # the record is a re-check under today's code of the file's recorded loss
 
 
-def _record() -> dict:
-    """{(file, noisy): (min tension [N], objective, feasible)}."""
+def _record(path: Path) -> dict:
+    """{(file, noisy): (min tension [N], objective, feasible, per-variant tensions [N])}."""
     out = {}
-    for m in LINE.finditer(" ".join(RECORD.read_text().split())):
-        out[(m.group(1), float(m.group(2)) > 0)] = (float(m.group(3)), float(m.group(4)),
-                                                    m.group(5) == "True")
+    for m in LINE.finditer(" ".join(path.read_text().split())):
+        per_variant = tuple(float(x) for x in m.group(3).split())
+        out[(m.group(1), float(m.group(2)) > 0)] = (float(m.group(4)), float(m.group(5)),
+                                                    m.group(6) == "True", per_variant)
     return out
 
 
-def test_the_record_is_of_the_replaced_files():
-    rec = _record()
+@pytest.mark.parametrize("record, files", [(BEFORE, REPLACED),
+                                           (UNSEEN, dict(zip(FILES, SHIPPED.values())))],
+                         ids=["before", "unseen"])
+def test_the_record_is_of_the_files_it_names(record, files):
+    """Its noise-free line (the spec's own variants) re-checks each file's recorded loss."""
+    rec = _record(record)
     for name in FILES:
-        meta = tomllib.loads(REPLACED[name].read_text())["metadata"]
-        tension, objective, feasible = rec[(name, False)]
+        meta = tomllib.loads(files[name].read_text())["metadata"]
+        tension, objective, feasible, _ = rec[(name, False)]
         assert objective == pytest.approx(meta["criterion"]["loss"], rel=FILE_RTOL)
         assert feasible and tension >= meta["constraints"]["tension_floor"]
 
 
 def test_readme_tension_floor_under_a_hundredth_count_is_the_record():
-    rec = _record()
+    rec = _record(BEFORE)
     pid, mpc = (rec[(name, True)] for name in FILES)
     assert not pid[2] and not mpc[2]  # both infeasible under the noise
     assert (f"{pid[0]:.3f}", f"{mpc[0]:.3f}") == ("-0.068", "-0.085")
@@ -72,3 +79,21 @@ def test_readme_seventh_search_numbers_are_the_shipped_files():
     assert (f"{pid:.5g}", f"{mpc:.6g}", f"{mpc / pid:.1f}") == ("0.0024582", "0.0214626", "8.7")
     assert "PID 0.0024582, MPC 0.0214626, the PID's edge 8.7x" in README
     assert "the PID still wins, by 8.7×" in README
+
+
+def test_readme_shipped_files_on_unseen_draws_are_the_record():
+    """'On 8 draws a payload that the search never saw no cable pushes (minimum tensions PID
+    0.099 N, MPC 0.015 N), but ... the MPC dips under it on 7 of its 8 no-payload draws; the
+    losses move by +2.6 % (PID) and -0.2 % (MPC)'."""
+    rec = _record(UNSEEN)
+    pid, mpc = (rec[(name, True)] for name in FILES)
+    assert not pid[2] and not mpc[2] and min(pid[0], mpc[0]) > 0  # under the floor, taut
+    assert (f"{pid[0]:.3f}", f"{mpc[0]:.3f}") == ("0.099", "0.015")
+    assert "(minimum tensions PID 0.099 N, MPC 0.015 N)" in README
+    no_payload = mpc[3][:len(mpc[3]) // 2]  # payload 0 first: 8 draws a payload, 2 payloads
+    assert sum(t < 0.1 for t in no_payload) == 7 and sum(t < 0.1 for t in pid[3]) == 1
+    assert "the MPC dips under it on 7 of its 8 no-payload draws, the PID on 1 of 16" in README
+    move = tuple(f"{100 * (rec[(name, True)][1] / rec[(name, False)][1] - 1):+.1f}"
+                 for name in FILES)
+    assert move == ("+2.6", "-0.2")
+    assert "the losses move by +2.6 % (PID) and −0.2 % (MPC)" in README
