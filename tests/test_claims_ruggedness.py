@@ -1,5 +1,6 @@
 """The README's statements on how much of a tuned pendulum score is quantiser luck follow
-from the recorded `benchmarks/loss_ruggedness.py` tables (docs/benchmarks/).
+from the recorded `benchmarks/loss_ruggedness.py` tables (docs/benchmarks/), and its local
+challenges of the shipped files from the recorded `benchmarks/challenge_shipped.py` JSONs.
 
 No rollout is run: the tables are the benchmark's output; what is checked is that the
 README's numbers are those tables' (the ruggedness, the luck of the best scores, the order
@@ -9,6 +10,8 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).parents[1]
 README = " ".join((ROOT / "README.md").read_text().split())
@@ -101,15 +104,26 @@ def test_readme_ruggedness_of_the_noise_averaged_pendulum_criterion_is_the_recor
         assert quoted in README, quoted
 
 
-def test_readme_local_challenge_of_the_pendulum_pid_file_is_the_record():
+CHALLENGES = [  # (record, evaluations a group, how the README quotes each run's best and file)
+    ("challenge_shipped_pendulum_pid_noise_averaged.json", 512, "best {best:.2f} against {file:.2f}"),
+    ("challenge_shipped_robot_position_noise_averaged.json", 256, "{best:.5g} against {file:.5g}"),
+    ("challenge_shipped_robot_position_noise_averaged_sigma03.json", 256,
+     "{best:.5g} against {file:.5g}"),
+]
+
+
+@pytest.mark.parametrize("record, evaluations, quote", CHALLENGES, ids=[c[0] for c in CHALLENGES])
+def test_readme_local_challenges_of_the_shipped_files_are_the_records(record, evaluations, quote):
     """'From the pendulum PID file a local CMA-ES (512 evaluations a group, sigma 0.05) finds
-    nothing lower either (best 2460.76 against 2457.92)' (benchmarks/challenge_shipped.py)."""
+    nothing lower either (best 2460.76 against 2457.92)', and the same of the robot position
+    pair at sigma 0.05 and 0.3 (benchmarks/challenge_shipped.py): each record is of today's
+    shipped file, found nothing lower, and is what the README quotes."""
     import json
 
-    run = json.loads((RECORDS / "challenge_shipped_pendulum_pid_noise_averaged.json").read_text())[0]
-    shipped = (ROOT / "sweeps" / "paper" / "tuned_pid_pendulum_velocity.toml").read_text()
-    assert f"loss = {run['shipped_loss64']!r}" in shipped  # the challenge was of this file
-    assert not run["beaten"] and run["best_found64"] > run["shipped_loss64"]
-    assert all(row["evaluations"] == 512 for row in run["rows"])
-    quoted = f"best {run['best_found64']:.2f} against {run['shipped_loss64']:.2f}"
-    assert quoted == "best 2460.76 against 2457.92" and quoted in README
+    for run in json.loads((RECORDS / record).read_text()):
+        shipped = (ROOT / run["shipped"]).read_text()
+        assert f"loss = {run['shipped_loss64']!r}" in shipped  # the challenge was of this file
+        assert not run["beaten"] and run["best_found64"] > run["shipped_loss64"]
+        assert all(row["evaluations"] == evaluations for row in run["rows"])
+        quoted = quote.format(best=run["best_found64"], file=run["shipped_loss64"])
+        assert quoted in README, (run["problem"], quoted)

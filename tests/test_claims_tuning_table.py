@@ -125,12 +125,13 @@ FULL_BUDGET = {  # shipped file -> (baselines benchmarks at its search's budget,
                                        "tuning_baselines_robot_velocity_mpc_full_others.json",
                                        "tuning_baselines_robot_velocity_mpc_full_nm.json"),
                                       False),
-    "tuned_pid_robot_position.toml": (("tuning_baselines_robot_position_pid_full_cmaes.json",
-                                       "tuning_baselines_robot_position_pid_full_random.json",
-                                       "tuning_baselines_robot_position_pid_full_grid_nm_optuna"
+    # The position pair on its noise-averaged criterion (2026-12-21, third session); the
+    # *_full_* JSONs are the record of the noise-free files it replaced.
+    "tuned_pid_robot_position.toml": (("tuning_baselines_robot_position_pid_noise_averaged.json",
+                                       "tuning_baselines_robot_position_pid_noise_averaged_2"
                                        ".json"), False),
-    "tuned_mpc_robot_position.toml": (("tuning_baselines_robot_position_mpc_full_cmaes.json",
-                                       "tuning_baselines_robot_position_mpc_full_optuna_grid"
+    "tuned_mpc_robot_position.toml": (("tuning_baselines_robot_position_mpc_noise_averaged.json",
+                                       "tuning_baselines_robot_position_mpc_noise_averaged_2"
                                        ".json"), False),
     # The pendulum pair on its noise-averaged criterion (2026-12-21). On the deterministic one
     # before it, Optuna's TPE beat the PID file (tuning_baselines_pendulum_pid_full.json).
