@@ -26,9 +26,9 @@ UNSEEN = RECORDS / "tension_margin_robot_position_unseen_draws.txt"  # the shipp
 LINE = re.compile(r"(tuned_\w+)\.toml float64 noise (\S+): min tension per variant \[(.*?)\] N "
                   r"\(min (\S+)\); objective (\S+); feasible (True|False)")
 FILES = ("tuned_pid_robot_position", "tuned_mpc_robot_position")  # as the record names them
-REPLACED = {name: ROOT / "docs" / "benchmarks" / f"sixth_search_robot_position_{c}.toml"
-            for name, c in zip(FILES, ("pid", "mpc"))}  # the files the record checked
-SHIPPED = {c: ROOT / "sweeps" / "paper" / f"tuned_{c}_robot_position.toml" for c in ("pid", "mpc")}
+REPLACED = {name: RECORDS / f"sixth_search_robot_position_{c}.toml"
+            for name, c in zip(FILES, ("pid", "mpc"))}  # the files BEFORE checked
+SHIPPED = {name: ROOT / "sweeps" / "paper" / f"{name}.toml" for name in FILES}
 FILE_RTOL = 1e-4  # the record is a re-check under today's code of the file's recorded loss
 
 
@@ -42,8 +42,7 @@ def _record(path: Path) -> dict:
     return out
 
 
-@pytest.mark.parametrize("record, files", [(BEFORE, REPLACED),
-                                           (UNSEEN, dict(zip(FILES, SHIPPED.values())))],
+@pytest.mark.parametrize("record, files", [(BEFORE, REPLACED), (UNSEEN, SHIPPED)],
                          ids=["before", "unseen"])
 def test_the_record_is_of_the_files_it_names(record, files):
     """Its noise-free line (the spec's own variants) re-checks each file's recorded loss."""
@@ -71,7 +70,8 @@ def test_readme_seventh_search_numbers_are_the_shipped_files():
     """'PID 0.0024582, MPC 0.0214626, the PID's edge 8.7x': the shipped files of the
     noise-averaged position searches, each feasible on all of its 8 variants (4 draws a
     payload)."""
-    meta = {c: tomllib.loads(p.read_text())["metadata"] for c, p in SHIPPED.items()}
+    meta = {c: tomllib.loads(SHIPPED[name].read_text())["metadata"]
+            for c, name in zip(("pid", "mpc"), FILES)}
     for m in meta.values():
         assert m["constraints"]["feasible"] and m["criterion"]["variants"] == 8
         assert m["constraints"]["min_tension"] >= m["constraints"]["tension_floor"]
