@@ -42,6 +42,11 @@ def _record(path: Path) -> dict:
     return out
 
 
+def _loss_change(rec: dict) -> tuple[float, ...]:
+    """Per file (FILES order): the noisy objective's change from the noise-free one [%]."""
+    return tuple(100 * (rec[(name, True)][1] / rec[(name, False)][1] - 1) for name in FILES)
+
+
 @pytest.mark.parametrize("record, files", [(BEFORE, REPLACED), (UNSEEN, SHIPPED)],
                          ids=["before", "unseen"])
 def test_the_record_is_of_the_files_it_names(record, files):
@@ -60,8 +65,7 @@ def test_readme_tension_floor_under_a_hundredth_count_is_the_record():
     assert not pid[2] and not mpc[2]  # both infeasible under the noise
     assert (f"{pid[0]:.3f}", f"{mpc[0]:.3f}") == ("-0.068", "-0.085")
     assert "PID −0.068 N, MPC −0.085 N" in README and "(−0.085 N MPC, −0.068 N PID;" in README
-    rise = tuple(f"{100 * (rec[(name, True)][1] / rec[(name, False)][1] - 1):.1f}"
-                 for name in FILES)
+    rise = tuple(f"{r:.1f}" for r in _loss_change(rec))
     assert rise == ("22.8", "1.0")
     assert "the PID's loss rose 22.8 %, the MPC's 1.0 %" in README
 
@@ -93,7 +97,6 @@ def test_readme_shipped_files_on_unseen_draws_are_the_record():
     no_payload = mpc[3][:len(mpc[3]) // 2]  # payload 0 first: 8 draws a payload, 2 payloads
     assert sum(t < 0.1 for t in no_payload) == 7 and sum(t < 0.1 for t in pid[3]) == 1
     assert "the MPC dips under it on 7 of its 8 no-payload draws, the PID on 1 of 16" in README
-    move = tuple(f"{100 * (rec[(name, True)][1] / rec[(name, False)][1] - 1):+.1f}"
-                 for name in FILES)
+    move = tuple(f"{r:+.1f}" for r in _loss_change(rec))
     assert move == ("+2.6", "-0.2")
     assert "the losses move by +2.6 % (PID) and −0.2 % (MPC)" in README
