@@ -23,6 +23,7 @@ README = " ".join((ROOT / "README.md").read_text().split())
 RECORDS = ROOT / "docs" / "benchmarks"
 BEFORE = RECORDS / "tension_margin_robot_position_001count.txt"  # the sixth search's files
 UNSEEN = RECORDS / "tension_margin_robot_position_unseen_draws.txt"  # the shipped files
+UNSEEN_32 = RECORDS / "tension_margin_robot_position_unseen_draws_32.txt"  # the same, 32 draws
 LINE = re.compile(r"(tuned_\w+)\.toml float64 noise (\S+): min tension per variant \[(.*?)\] N "
                   r"\(min (\S+)\); objective (\S+); feasible (True|False)")
 FILES = ("tuned_pid_robot_position", "tuned_mpc_robot_position")  # as the record names them
@@ -47,8 +48,9 @@ def _loss_change(rec: dict) -> tuple[float, ...]:
     return tuple(100 * (rec[(name, True)][1] / rec[(name, False)][1] - 1) for name in FILES)
 
 
-@pytest.mark.parametrize("record, files", [(BEFORE, REPLACED), (UNSEEN, SHIPPED)],
-                         ids=["before", "unseen"])
+@pytest.mark.parametrize("record, files",
+                         [(BEFORE, REPLACED), (UNSEEN, SHIPPED), (UNSEEN_32, SHIPPED)],
+                         ids=["before", "unseen", "unseen_32"])
 def test_the_record_is_of_the_files_it_names(record, files):
     """Its noise-free line (the spec's own variants) re-checks each file's recorded loss."""
     rec = _record(record)
@@ -100,3 +102,24 @@ def test_readme_shipped_files_on_unseen_draws_are_the_record():
     move = tuple(f"{r:+.1f}" for r in _loss_change(rec))
     assert move == ("+2.6", "-0.2")
     assert "the losses move by +2.6 % (PID) and −0.2 % (MPC)" in README
+
+
+def test_readme_shipped_files_on_32_unseen_draws_are_the_record():
+    """'On 32 more draws a payload ... the PID on 1 of 32 (-0.019 N), the MPC on 4 of 32 (down
+    to -0.049 N); under the floor on 13 and 21 of 32; every 0.2 kg draw stays above 0.18 N;
+    the losses move by +1.9 % and -0.2 %'."""
+    rec = _record(UNSEEN_32)
+    half = {name: len(rec[(name, True)][3]) // 2 for name in FILES}  # payload 0 first
+    no_payload, payload = ({name: rec[(name, True)][3][:half[name]] for name in FILES},
+                           {name: rec[(name, True)][3][half[name]:] for name in FILES})
+    assert set(half.values()) == {32}
+    pushed = tuple(sum(t < 0 for t in no_payload[name]) for name in FILES)
+    under = tuple(sum(t < 0.1 for t in no_payload[name]) for name in FILES)
+    lowest = tuple(f"{min(no_payload[name]):.3f}" for name in FILES)
+    assert (pushed, under, lowest) == ((1, 4), (13, 21), ("-0.019", "-0.049"))
+    assert min(min(payload[name]) for name in FILES) > 0.18
+    text = ("both push a cable on some no-payload draws**: the PID on 1 of 32 (−0.019 N), the MPC "
+            "on 4 of 32 (down to −0.049 N); under the floor on 13 and 21 of 32; every 0.2 kg draw "
+            "stays above 0.18 N; the losses move by +1.9 % and −0.2 %")
+    assert text in README
+    assert tuple(f"{r:+.1f}" for r in _loss_change(rec)) == ("+1.9", "-0.2")

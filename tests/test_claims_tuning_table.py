@@ -129,6 +129,8 @@ FULL_BUDGET = {  # shipped file -> (baselines benchmarks at its search's budget,
     # *_full_* JSONs are the record of the noise-free files it replaced.
     "tuned_pid_robot_position.toml": (("tuning_baselines_robot_position_pid_noise_averaged.json",
                                        "tuning_baselines_robot_position_pid_noise_averaged_2"
+                                       ".json",
+                                       "tuning_baselines_robot_position_pid_noise_averaged_3"
                                        ".json"), False),
     "tuned_mpc_robot_position.toml": (("tuning_baselines_robot_position_mpc_noise_averaged.json",
                                        "tuning_baselines_robot_position_mpc_noise_averaged_2"
@@ -173,7 +175,35 @@ def test_full_budget_baselines_ran_against_the_shipped_file_and_readme_quotes_th
     assert "the tuner is best on all four" in text
     for row in (tuner, *baselines):
         assert row["evaluations"] <= tuner["evaluations"]
-        loss = row["loss64"]
-        shown = (f"{loss:.4g}" if loss < 0.01 else f"{loss:.5g}" if loss < 1
-                 else f"{loss:.{2 if loss > 100 else 3}f}")
-        assert shown in text, (row["method"], shown)
+        assert _shown(row["loss64"]) in text, (row["method"], _shown(row["loss64"]))
+
+
+def _shown(loss: float) -> str:
+    """A loss as the README's baseline table prints it: 4 significant digits below 0.01,
+    5 below 1, else 3 decimals (2 above 100)."""
+    return (f"{loss:.4g}" if loss < 0.01 else f"{loss:.5g}" if loss < 1
+            else f"{loss:.{2 if loss > 100 else 3}f}")
+
+
+BASELINE_COLUMNS = ("random", "grid", "cma-es", "optuna-tpe", "nelder-mead")  # README order
+
+
+@pytest.mark.parametrize("label", ROWS)
+def test_readme_baseline_table_row_is_its_benchmarks_row(label):
+    """Each row of the README's baseline table is, cell for cell, the full-budget benchmark
+    of its shipped file: the tuner's loss in bold, then every baseline in the README's column
+    order, then the evaluations each. Every column must have run; on failure the message is
+    the row to paste."""
+    import json
+
+    names, _ = FULL_BUDGET[ROWS[label]]
+    rows = [row for name in names for row in json.loads((BASELINES / name).read_text())[0]["rows"]]
+    tuner, losses = rows[0], {row["method"]: row["loss64"] for row in rows[1:]}
+    missing = [m for m in BASELINE_COLUMNS if m not in losses]
+    assert not missing, f"{label}: no full-budget run of {missing}"
+    expected = (f"| {label} | **{_shown(tuner['loss64'])}** | "
+                + " | ".join(_shown(losses[m]) for m in BASELINE_COLUMNS)
+                + f" | {tuner['evaluations']:,} |")
+    table = README[README.index("At the shipped searches' own budget"):]
+    shown = re.search(rf"^\| {re.escape(label)} \|.*$", table, re.M)
+    assert shown and shown.group(0) == expected, f"README row should read:\n{expected}"
