@@ -134,6 +134,8 @@ FULL_BUDGET = {  # shipped file -> (baselines benchmarks at its search's budget,
                                        ".json"), False),
     "tuned_mpc_robot_position.toml": (("tuning_baselines_robot_position_mpc_noise_averaged.json",
                                        "tuning_baselines_robot_position_mpc_noise_averaged_2"
+                                       ".json",
+                                       "tuning_baselines_robot_position_mpc_noise_averaged_3"
                                        ".json"), False),
     # The pendulum pair on its noise-averaged criterion (2026-12-21). On the deterministic one
     # before it, Optuna's TPE beat the PID file (tuning_baselines_pendulum_pid_full.json).
