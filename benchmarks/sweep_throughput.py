@@ -35,7 +35,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 
 from jaxmpc import rollout as ro  # noqa: E402
-from jaxmpc import sweep, tuning  # noqa: E402
+from jaxmpc import sweep  # noqa: E402
+from jaxmpc.core.pytree import cast  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)  # float64 for the check; the timed runs cast
 
@@ -85,7 +86,7 @@ def check_numpy_equals_jax(cfg: ro.LoopConfig, n_variants: int = CHECK_VARIANTS,
     import numpy_closed_loop as ncl
 
     cfg = cfg.replace(duration=duration, traces=True)
-    base = tuning.cast(ro.default_scenario(cfg), jnp.float64)
+    base = cast(ro.default_scenario(cfg), jnp.float64)
     sc = _batch(base, n_variants)
     m = jax.jit(jax.vmap(partial(ro.rollout, cfg)))(sc)
     hp, mass = ncl.variant_values(n_variants, float(np.asarray(base.model.mass)))
@@ -117,7 +118,7 @@ def main() -> None:
     dtype = jnp.dtype(args.dtype)
     if not args.no_numpy:
         check_numpy_equals_jax(cfg)
-    base = tuning.cast(ro.default_scenario(cfg), dtype)
+    base = cast(ro.default_scenario(cfg), dtype)
     steps = cfg.n_steps
     device = jax.devices()[0]
     print(f"device: {device.device_kind} ({device.platform}), jax {jax.__version__}, "
