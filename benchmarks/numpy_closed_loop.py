@@ -43,7 +43,8 @@ def forward_kinematics(robot, theta, c, q, iterations=3):
 
 
 def terms(robot, mass, c, q, theta_dot):
-    """(M (B,6,6), h_N (B,6)) of eqs. (52)-(55), in robot.dtype."""
+    """(M (B,6,6), h_N (B,6)) of eqs. (52)-(55) and the twist J theta_dot (B,6), in
+    robot.dtype."""
     dt = robot.dtype
     R, ra, cv, rho, A = _kinematics(robot, robot.a_local, robot.b, c, q)
     rr = robot.r * rho
@@ -66,7 +67,14 @@ def terms(robot, mass, c, q, theta_dot):
     wg[2] = robot.g
     h = np.einsum("bij,bj->bi", JtMe, jdot_thetadot + wg) + robot.Kv * theta_dot
     del K
-    return M, h
+    return M, h, twist
+
+
+def advance_pose(c, q, twist, Ts):
+    """The next period's FK warm start, as `cable_robot.advance_pose`: the pose moved by its
+    twist over Ts (position + Ts cdot, exp(Ts omega) q renormalised)."""
+    q = _quat_mul(_quat_exp(Ts * twist[:, 3:]), q)
+    return c + Ts * twist[:, :3], q / np.linalg.norm(q, axis=-1, keepdims=True)
 
 
 def simulate(cfg, base, hp, model_mass, n_steps: int, dtype=np.float64, record: bool = False):
@@ -109,7 +117,8 @@ def simulate(cfg, base, hp, model_mass, n_steps: int, dtype=np.float64, record: 
         qd_m = (reading - last) / Ts
         last = reading
         est_c, est_q = forward_kinematics(robot, reading, est_c, est_q, cfg.fk_iterations)
-        M, h = terms(robot, mass, est_c, est_q, qd_m)
+        M, h, twist = terms(robot, mass, est_c, est_q, qd_m)
+        next_c, next_q = advance_pose(est_c, est_q, twist, Ts)  # as model_from_joints
         d = reading - y_pred
         r, dr = ref_pos[k + 1], ref_pos[k + 1] - ref_pos[k]
         e = P2[:, None] * qd_m * Ts + reading - r + P3[:, None] * dr + d
@@ -124,6 +133,7 @@ def simulate(cfg, base, hp, model_mass, n_steps: int, dtype=np.float64, record: 
             rec_theta.append(theta)
             rec_u.append(u)
         c, q, v, w = robot.step((c, q, v, w), torque, cfg.Ts)
+        est_c, est_q = next_c, next_q
     rate = n * n_steps / (time.perf_counter() - t0)
     if u.dtype != np.dtype(dtype) or c.dtype != np.dtype(dtype):
         raise TypeError(f"NumPy loop promoted to {u.dtype} / {c.dtype}; asked for {dtype}")

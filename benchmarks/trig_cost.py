@@ -1,0 +1,84 @@
+"""What an elementwise sine costs on this device: XLA's `jnp.sin` against NumPy's and
+against a float32 sine written in plain jnp arithmetic (Cody-Waite reduction by pi/2 and
+Cephes' sinf/cosf minimax polynomials), with each one's error in float32 ulps against a
+float64 reference. Also tanh and exp, for scale.
+
+Why: `benchmarks/plant_throughput.py` shows the JAX pendulum plant slower than NumPy at
+batches >= 4,096 on a CPU. Its RK4 evaluates sin(q) eight times a control period; without
+the sine the same program runs about 12x faster. XLA:CPU's float32 sine is the cost.
+
+Usage: python benchmarks/trig_cost.py [--size 1048576]
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def sin_poly32(x):
+    """sin(x) for float32 x in jnp arithmetic only: x = k pi/2 + r with pi/2 in three parts,
+    |r| <= pi/4, then Cephes' sinf or cosf polynomial on r by the quadrant k mod 4.
+    Accurate for |x| up to about 1e4 (the reduction loses digits beyond)."""
+    k = jnp.round(x * np.float32(2 / np.pi))
+    r = x - k * np.float32(1.5703125)
+    r = r - k * np.float32(4.837512969970703125e-4)
+    r = r - k * np.float32(7.54978995489188216e-8)
+    z = r * r
+    s = r + r * z * (np.float32(-1.6666654611e-1) + z * (np.float32(8.3321608736e-3)
+                                                           + z * np.float32(-1.9515295891e-4)))
+    c = (np.float32(1.0) - np.float32(0.5) * z
+         + z * z * (np.float32(4.166664568298827e-2) + z * (np.float32(-1.388731625493765e-3)
+                                                            + z * np.float32(2.443315711809948e-5))))
+    quadrant = k.astype(jnp.int32) & 3
+    v = jnp.where((quadrant & 1) == 1, c, s)
+    return jnp.where(quadrant >= 2, -v, v)
+
+
+def _median_s(f, x, repeats=21):
+    jax.block_until_ready(f(x))
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(f(x))
+        times.append(time.perf_counter() - t)
+    return float(np.median(times))
+
+
+def _ulps(y, ref):
+    ulp = np.spacing(np.abs(ref).astype(np.float32)).astype(np.float64)
+    return np.abs(np.asarray(y, np.float64) - ref) / ulp
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--size", type=int, default=1 << 20, help="elements per call")
+    args = ap.parse_args(argv)
+    x = np.random.default_rng(0).uniform(-20.0, 20.0, args.size).astype(np.float32)
+    xj = jnp.asarray(x)
+    print(f"jax {jax.__version__} on {jax.devices()[0].platform}; float32, {args.size:,} "
+          "elements uniform in [-20, 20] rad; median of 21 calls")
+    print(f"{'function':34s} {'ns/element':>10s} {'max ulp':>8s} {'mean ulp':>9s}")
+    ref = np.sin(x.astype(np.float64))
+    rows = [("sin: jnp.sin (XLA)", jax.jit(jnp.sin), ref),
+            ("sin: NumPy", np.sin, ref),
+            ("sin: sin_poly32 (jnp arithmetic)", jax.jit(sin_poly32), ref),
+            ("tanh: jnp.tanh (XLA)", jax.jit(jnp.tanh), np.tanh(x.astype(np.float64))),
+            ("tanh: NumPy", np.tanh, np.tanh(x.astype(np.float64))),
+            ("exp: jnp.exp (XLA)", jax.jit(jnp.exp), None),
+            ("exp: NumPy", np.exp, None)]
+    for name, f, r in rows:
+        arg = x if f in (np.sin, np.tanh, np.exp) else xj
+        ns = 1e9 * _median_s(f, arg) / args.size
+        if r is None:
+            print(f"{name:34s} {ns:10.2f} {'-':>8s} {'-':>9s}")
+        else:
+            e = _ulps(f(arg), r)
+            print(f"{name:34s} {ns:10.2f} {e.max():8.2f} {e.mean():9.3f}")
+
+
+if __name__ == "__main__":
+    main()
