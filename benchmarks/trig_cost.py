@@ -12,11 +12,15 @@ Usage: python benchmarks/trig_cost.py [--size 1048576]
 from __future__ import annotations
 
 import argparse
-import time
+import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _bench import median_time  # noqa: E402
 
 
 def sin_poly32(x):
@@ -36,16 +40,6 @@ def sin_poly32(x):
     quadrant = k.astype(jnp.int32) & 3
     v = jnp.where((quadrant & 1) == 1, c, s)
     return jnp.where(quadrant >= 2, -v, v)
-
-
-def _median_s(f, x, repeats=21):
-    jax.block_until_ready(f(x))
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(f(x))
-        times.append(time.perf_counter() - t)
-    return float(np.median(times))
 
 
 def _ulps(y, ref):
@@ -72,7 +66,7 @@ def main(argv=None):
             ("exp: NumPy", np.exp, None)]
     for name, f, r in rows:
         arg = x if f in (np.sin, np.tanh, np.exp) else xj
-        ns = 1e9 * _median_s(f, arg) / args.size
+        ns = 1e9 * median_time(f, arg, repeats=21)[0] / args.size
         if r is None:
             print(f"{name:34s} {ns:10.2f} {'-':>8s} {'-':>9s}")
         else:
