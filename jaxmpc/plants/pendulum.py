@@ -30,7 +30,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxmpc.core import integrators
+from jaxmpc.core import fastmath, integrators
 from jaxmpc.core.pytree import pytree_dataclass
 
 _STATIC = ("substeps", "integrator")
@@ -111,7 +111,7 @@ def total_inertia(p: PendulumParams) -> jax.Array:
 
 def gravity_torque(p: PendulumParams, q: jax.Array) -> jax.Array:
     """g(q) = m g l_c sin(q) [N m], same shape as q."""
-    return p.mass * p.gravity * p.com_distance * jnp.sin(q)
+    return p.mass * p.gravity * p.com_distance * fastmath.sin(q)
 
 
 def mass_matrix(p: PendulumParams, q: jax.Array) -> jax.Array:
