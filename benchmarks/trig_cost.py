@@ -1,6 +1,7 @@
 """What an elementwise sine costs on this device: XLA's `jnp.sin` against NumPy's and
-against a float32 sine written in plain jnp arithmetic (Cody-Waite reduction by pi/2 and
-Cephes' sinf/cosf minimax polynomials), with each one's error in float32 ulps against a
+against the float32 sine in plain jnp arithmetic that the plants use
+(`jaxmpc.core.fastmath.sin_poly32`: Cody-Waite reduction by pi/2, Cephes' sinf/cosf
+polynomials), with each one's error in float32 ulps against a
 float64 reference. Also tanh and exp, for scale.
 
 Why: `benchmarks/plant_throughput.py` shows the JAX pendulum plant slower than NumPy at
@@ -21,25 +22,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _bench import median_time  # noqa: E402
-
-
-def sin_poly32(x):
-    """sin(x) for float32 x in jnp arithmetic only: x = k pi/2 + r with pi/2 in three parts,
-    |r| <= pi/4, then Cephes' sinf or cosf polynomial on r by the quadrant k mod 4.
-    Accurate for |x| up to about 1e4 (the reduction loses digits beyond)."""
-    k = jnp.round(x * np.float32(2 / np.pi))
-    r = x - k * np.float32(1.5703125)
-    r = r - k * np.float32(4.837512969970703125e-4)
-    r = r - k * np.float32(7.54978995489188216e-8)
-    z = r * r
-    s = r + r * z * (np.float32(-1.6666654611e-1) + z * (np.float32(8.3321608736e-3)
-                                                           + z * np.float32(-1.9515295891e-4)))
-    c = (np.float32(1.0) - np.float32(0.5) * z
-         + z * z * (np.float32(4.166664568298827e-2) + z * (np.float32(-1.388731625493765e-3)
-                                                            + z * np.float32(2.443315711809948e-5))))
-    quadrant = k.astype(jnp.int32) & 3
-    v = jnp.where((quadrant & 1) == 1, c, s)
-    return jnp.where(quadrant >= 2, -v, v)
+from jaxmpc.core.fastmath import sin_poly32  # noqa: E402
 
 
 def _ulps(y, ref):
