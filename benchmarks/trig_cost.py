@@ -4,9 +4,10 @@ against the float32 sine in plain jnp arithmetic that the plants use
 polynomials), with each one's error in float32 ulps against a
 float64 reference. Also tanh and exp, for scale.
 
-Why: `benchmarks/plant_throughput.py` shows the JAX pendulum plant slower than NumPy at
-batches >= 4,096 on a CPU. Its RK4 evaluates sin(q) eight times a control period; without
-the sine the same program runs about 12x faster. XLA:CPU's float32 sine is the cost.
+Why: `benchmarks/plant_throughput.py` showed the JAX pendulum plant slower than NumPy at
+batches >= 4,096 on a CPU while it used `jnp.sin`. Its RK4 evaluates sin(q) eight times a
+control period; without the sine the same program ran about 12x faster. Its float32 path now
+uses `sin_poly32` (jaxmpc.core.fastmath).
 
 Usage: python benchmarks/trig_cost.py [--size 1048576]
 """
