@@ -28,8 +28,8 @@ def sin_poly32(x):
     """sin(x) for float32 x (any shape) in jnp arithmetic: x = k pi/2 + r, |r| <= pi/4,
     then the sine or cosine polynomial of r by the quadrant k mod 4. Within 2 ulp of the
     true sine for |x| <= SIN_POLY32_MAX_ABS, or 1e-11 absolute near its zeros
-    (tests/test_fastmath.py); differentiable (k is
-    piecewise constant, so d/dx is the polynomial's derivative in r)."""
+    (tests/test_fastmath.py). Differentiable: k is piecewise constant, so d/dx is the
+    polynomial's derivative in r."""
     k = jnp.round(x * np.float32(2 / np.pi))
     r = x - k * _PIO2[0]
     r = r - k * _PIO2[1]
@@ -43,6 +43,8 @@ def sin_poly32(x):
 
 
 def sin(x):
-    """sin(x), same shape and dtype: `jnp.sin` in float64, `sin_poly32` in float32."""
+    """sin(x), same shape and dtype as `jnp.sin(x)`: `sin_poly32` for float32 x, `jnp.sin`
+    for every other dtype (float64 above all; the polynomial's float32 constants would
+    promote a narrower float to float32)."""
     x = jnp.asarray(x)
-    return jnp.sin(x) if x.dtype == jnp.float64 else sin_poly32(x)
+    return sin_poly32(x) if x.dtype == jnp.float32 else jnp.sin(x)
