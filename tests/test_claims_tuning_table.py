@@ -147,6 +147,21 @@ FULL_BUDGET = {  # shipped file -> (baselines benchmarks at its search's budget,
 }
 
 
+def _full_budget_runs(shipped: str) -> list[dict]:
+    """The recorded full-budget benchmarks of a shipped file (FULL_BUDGET's JSONs, in order);
+    each run's first row is the tuner's, re-checked."""
+    import json
+
+    return [json.loads((BASELINES / name).read_text())[0] for name in FULL_BUDGET[shipped][0]]
+
+
+def _shown(loss: float) -> str:
+    """A loss as the README's baseline table prints it: 4 significant digits below 0.01,
+    5 below 1, else 3 decimals (2 above 100)."""
+    return (f"{loss:.4g}" if loss < 0.01 else f"{loss:.5g}" if loss < 1
+            else f"{loss:.{2 if loss > 100 else 3}f}")
+
+
 @pytest.mark.parametrize("shipped", FULL_BUDGET)
 def test_full_budget_baselines_ran_against_the_shipped_file_and_readme_quotes_them(shipped):
     """The recorded full-budget benchmark is of the shipped file (its loss and its budget,
@@ -154,10 +169,8 @@ def test_full_budget_baselines_ran_against_the_shipped_file_and_readme_quotes_th
     the README says (a beaten file must be named: "<method> beats the shipped file"; none is
     now, the deterministic pendulum PID was by Optuna's TPE until 2026-12-21), and
     the README quotes its losses (3 decimals, 2 above 100; 5 significant digits below 1, 4 below 0.01)."""
-    import json
-
-    names, beaten = FULL_BUDGET[shipped]
-    runs = [json.loads((BASELINES / name).read_text())[0] for name in names]
+    beaten = FULL_BUDGET[shipped][1]
+    runs = _full_budget_runs(shipped)
     out = runs[0]
     meta = _meta(shipped)
     tuner = out["rows"][0]
@@ -180,13 +193,6 @@ def test_full_budget_baselines_ran_against_the_shipped_file_and_readme_quotes_th
         assert _shown(row["loss64"]) in text, (row["method"], _shown(row["loss64"]))
 
 
-def _shown(loss: float) -> str:
-    """A loss as the README's baseline table prints it: 4 significant digits below 0.01,
-    5 below 1, else 3 decimals (2 above 100)."""
-    return (f"{loss:.4g}" if loss < 0.01 else f"{loss:.5g}" if loss < 1
-            else f"{loss:.{2 if loss > 100 else 3}f}")
-
-
 BASELINE_COLUMNS = ("random", "grid", "cma-es", "optuna-tpe", "nelder-mead")  # README order
 
 
@@ -196,11 +202,9 @@ def test_readme_baseline_table_row_is_its_benchmarks_row(label):
     of its shipped file: the tuner's loss in bold, then every baseline in the README's column
     order, then the evaluations each. Every column must have run; on failure the message is
     the row to paste."""
-    import json
-
-    names, _ = FULL_BUDGET[ROWS[label]]
-    rows = [row for name in names for row in json.loads((BASELINES / name).read_text())[0]["rows"]]
-    tuner, losses = rows[0], {row["method"]: row["loss64"] for row in rows[1:]}
+    runs = _full_budget_runs(ROWS[label])
+    tuner = runs[0]["rows"][0]
+    losses = {row["method"]: row["loss64"] for run in runs for row in run["rows"][1:]}
     missing = [m for m in BASELINE_COLUMNS if m not in losses]
     assert not missing, f"{label}: no full-budget run of {missing}"
     expected = (f"| {label} | **{_shown(tuner['loss64'])}** | "
