@@ -40,23 +40,23 @@ def main(argv=None):
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}; float32, {args.size:,} "
           "elements uniform in [-20, 20] rad; median of 21 calls")
     print(f"{'function':34s} {'ns/element':>10s} {'max ulp':>8s} {'mean ulp':>9s}")
-    ref = np.sin(x.astype(np.float64))
-    rows = [("sin: jnp.sin (XLA)", jax.jit(jnp.sin), ref),
-            ("sin: NumPy", np.sin, ref),
-            ("sin: sin_poly32 (jnp arithmetic)", jax.jit(sin_poly32), ref),
-            ("tanh: jnp.tanh (XLA)", jax.jit(jnp.tanh), np.tanh(x.astype(np.float64))),
-            ("tanh: NumPy", np.tanh, np.tanh(x.astype(np.float64))),
-            ("exp: jnp.exp (XLA)", jax.jit(jnp.exp), None),
-            ("exp: NumPy", np.exp, None)]
-    for name, f, r in rows:
-        arg = x if f in (np.sin, np.tanh, np.exp) else xj
+    x64 = x.astype(np.float64)
+    sin_ref, tanh_ref = np.sin(x64), np.tanh(x64)
+    rows = [  # (name, function, its input: NumPy's own or the device's, float64 reference)
+        ("sin: jnp.sin (XLA)", jax.jit(jnp.sin), xj, sin_ref),
+        ("sin: NumPy", np.sin, x, sin_ref),
+        ("sin: sin_poly32 (jnp arithmetic)", jax.jit(sin_poly32), xj, sin_ref),
+        ("tanh: jnp.tanh (XLA)", jax.jit(jnp.tanh), xj, tanh_ref),
+        ("tanh: NumPy", np.tanh, x, tanh_ref),
+        ("exp: jnp.exp (XLA)", jax.jit(jnp.exp), xj, None),
+        ("exp: NumPy", np.exp, x, None)]
+    for name, f, arg, ref in rows:
         ns = 1e9 * median_time(f, arg, repeats=21)[0] / args.size
-        if r is None:
+        if ref is None:
             print(f"{name:34s} {ns:10.2f} {'-':>8s} {'-':>9s}")
         else:
-            e = _ulps(f(arg), r)
+            e = _ulps(f(arg), ref)
             print(f"{name:34s} {ns:10.2f} {e.max():8.2f} {e.mean():9.3f}")
-
 
 if __name__ == "__main__":
     main()
