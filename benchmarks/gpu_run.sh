@@ -45,18 +45,24 @@ if [ "$SMOKE" != "0" ]; then
 else
   B_LOOP="10000 100000 1000000"; B_ROBOT="300000 1000000"; B_BACKEND="16384 131072"
   B_STAGE=1000000; SWEEP=sweeps/hp_mismatch_payload.toml
-  declare -A CAP=([loop]=130 [backend]=100 [stages]=90 [sweep]=140 [warm]=70 [sweep_1m]=120 [cpu]=75
+  declare -A CAP=([loop]=130 [backend]=420 [stages]=90 [sweep]=140 [warm]=70 [sweep_1m]=120 [cpu]=200
                   [kernel]=150 [flags]=70)
 fi
 
-sweep() {  # name spec cap
-  local s=$(date +%s)
+cache_state() {  # "cold" or "warm": whether the compile cache folder $1 holds anything yet
+  [ -n "$(ls -A "$1" 2>/dev/null)" ] && echo warm || echo cold
+}
+
+sweep() {  # name spec cap; a step run twice writes NAME_2.txt, so its first record stays
+  local s=$(date +%s) name=$1 n=2
+  while [ -e "$OUT/$name.txt" ]; do name=$1_$n; n=$((n + 1)); done
+  echo "compile cache: $(cache_state "$JAXMPC_CACHE_DIR") ($JAXMPC_CACHE_DIR)" | tee "$OUT/$name.txt"
   timeout -s INT "$3" python3 -m jaxmpc.cli sweep "$2" --out /tmp/gpu_res --force 2>&1 \
-    | tr '\r' '\n' | quiet > "$OUT/$1.log"
+    | tr '\r' '\n' | quiet > "$OUT/$name.log"
   local rc=${PIPESTATUS[0]}
-  grep -v "%|" "$OUT/$1.log" | tail -n 30 | tee "$OUT/$1.txt"
-  echo "$1: wall $(( $(date +%s) - s )) s, rc $rc (124/130: hit the ${3} s cap)" \
-    | tee -a "$OUT/$1.txt" "$OUT/summary.txt"
+  grep -v "%|" "$OUT/$name.log" | tail -n 30 | tee -a "$OUT/$name.txt"
+  echo "$name: wall $(( $(date +%s) - s )) s, rc $rc (124/130: hit the ${3} s cap)" \
+    | tee -a "$OUT/$name.txt" "$OUT/summary.txt"
 }
 
 for step in $STEPS; do case $step in
@@ -74,9 +80,9 @@ stages|stages_pallas) log "per-stage costs ($step)"
   timeout ${CAP[stages]} python3 benchmarks/stage_costs.py --batch $B_STAGE --cost \
     --backend $([ "$step" = stages_pallas ] && echo pallas || echo jax) 2>&1 | quiet \
     | tee "$OUT/$step.txt" ;;
-sweep_105k) log "sweep $SWEEP, cold cache"
+sweep_105k) log "sweep $SWEEP"
   sweep sweep_105k "$SWEEP" ${CAP[sweep]} ;;
-sweep_105k_warm) log "sweep $SWEEP, warm cache"
+sweep_105k_warm) log "sweep $SWEEP (meant to find the cache warm)"
   sweep sweep_105k_warm "$SWEEP" ${CAP[warm]} ;;
 sweep_1m) log "sweep gpu_million (1.2M variants)"
   sweep gpu_million $([ "$SMOKE" != "0" ] && echo "$SWEEP" || echo sweeps/gpu_million.toml) \
@@ -93,7 +99,7 @@ loop_pallas) log "closed-loop throughput, robot, both plant steps"
   timeout ${CAP[loop]} python3 benchmarks/closed_loop_throughput.py --plants cable_robot \
     --backends jax pallas --batches ${B_ROBOT##* } 2>&1 | quiet \
     | tee "$OUT/closed_loop_throughput_pallas.txt" ;;
-sweep_105k_pallas) log "sweep $SWEEP with backend = pallas, cold cache"
+sweep_105k_pallas) log "sweep $SWEEP with backend = pallas"
   sed 's/^plant = "cable_robot"$/plant = "cable_robot"\nbackend = "pallas"/' "$SWEEP" \
     > "${SWEEP%.toml}_pallas.toml"
   JAXMPC_CACHE_DIR=/tmp/jaxmpc_cache_pallas sweep sweep_105k_pallas "${SWEEP%.toml}_pallas.toml" \
