@@ -245,6 +245,9 @@ def test_search_spec_writes_output_folder_only_and_reproduces(tmp_path):
     assert meta["constraints"]["rho"] <= meta["constraints"]["rho_max"]
     assert meta["budget"]["rollouts"] > 0 and "wall_s_total" in meta["budget"]
     assert meta["criterion"]["settled_at_window_end"] is True
+    # No held-out check asked for: the file has the keys it always had (older files
+    # stay comparable; tests/test_search_holdout.py has the other case).
+    assert "holdout_variants" not in meta["constraints"] and "holdout_loss" not in meta["criterion"]
     np.testing.assert_allclose(gains.pid["kp"], a["best"]["params"]["kp"])
     # The CLI: same spec and folder again is cached; a typo is named, with a suggestion.
     parser = argparse.ArgumentParser()

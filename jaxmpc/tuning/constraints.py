@@ -29,6 +29,19 @@ about 9 % of the static tension at the start pose of the default robot
 reach on the paper's move (0.42 N MPC, 0.48 N PID), so it rules out pushing
 and slack cables without ruling out the controllers the paper ran.
 
+Held-out draws (`Constraints.holdout`, `tension_margin`). Under a noisy
+sensor the minimum tension is a random variable: which way the quantiser
+rounds near a count edge changes the current spikes, and with them the
+tension dips. A search that holds the floor on its few tuning draws selects
+points that are lucky on those draws: the 2026-12-21 position files, searched
+at 0.1 N on 4 draws a payload, fell to -0.019 N (PID) and -0.049 N (MPC) on 32
+draws they had not seen (docs/issue12.md). So the search holds a larger floor,
+`tension_floor + tension_margin`, on its tuning draws (screening, refinement,
+local search), and with `holdout` the final check also requires the plain
+floor, and no divergence, on the spec's [holdout] variants, which nothing was
+searched on. Zero failures in M held-out draws bounds the chance that a draw
+breaks the floor below 3/M at 95 % confidence (the rule of three).
+
 The spectral radius is computed inside jit (`rho_of`), so it can be vmapped
 over thousands of candidates and used by the tuner's rejection test
 (`eigvals`: XLA's kernel on the CPU, NumPy on the host elsewhere). The
@@ -56,7 +69,13 @@ class Constraints:
 
     Attributes:
       rho_margin: required stability margin: rho <= 1 - rho_margin.
-      tension_floor: minimum cable tension along the run [N] (robot only).
+      tension_floor: minimum cable tension along the run [N] (robot only), on
+        every tuning variant and, with `holdout`, every held-out one.
+      tension_margin: extra tension [N] the search requires on its tuning
+        variants (`tuning_tension_floor`): it absorbs the draw-to-draw spread of
+        the minimum tension under sensor noise (0: none).
+      holdout: the final check also requires the floor and no divergence on
+        the held-out variants (`screening.check`; the Problem's `holdout`).
       allow_divergence: False (default): any diverged tuning variant makes a
         candidate infeasible.
       check_rho: compute rho inside the refinement's rejection test (True), or
@@ -65,16 +84,29 @@ class Constraints:
 
     rho_margin: float = DEFAULT_RHO_MARGIN
     tension_floor: float = DEFAULT_TENSION_FLOOR
+    tension_margin: float = 0.0
+    holdout: bool = False
     allow_divergence: bool = False
     check_rho: bool = True
+
+    def __post_init__(self):
+        if not self.tension_margin >= 0.0:
+            raise ValueError(f"constraints.tension_margin: got {self.tension_margin!r}; "
+                             "expected a tension >= 0 N")
 
     @property
     def rho_max(self) -> float:
         return 1.0 - self.rho_margin
 
+    @property
+    def tuning_tension_floor(self) -> float:
+        """The floor held on the tuning variants [N]: tension_floor + tension_margin."""
+        return self.tension_floor + self.tension_margin
+
     def describe(self) -> dict:
         return dict(rho_max=self.rho_max, rho_margin=self.rho_margin,
-                    tension_floor=self.tension_floor, allow_divergence=self.allow_divergence)
+                    tension_floor=self.tension_floor, tension_margin=self.tension_margin,
+                    holdout=self.holdout, allow_divergence=self.allow_divergence)
 
 
 def _host_eigvals(J: jax.Array) -> jax.Array:
@@ -147,9 +179,10 @@ def static_tension(p=None) -> np.ndarray:
 
 def feasible(c: Constraints, rho, min_tension, diverged) -> np.ndarray:
     """Boolean mask: rho (K,), min_tension (K,) and diverged (K,) per candidate
-    (worst over variants) against the limits."""
+    (worst over the tuning variants) against the limits (the tension against
+    `tuning_tension_floor`)."""
     ok = np.asarray(rho) <= c.rho_max
-    ok &= np.asarray(min_tension) >= c.tension_floor
+    ok &= np.asarray(min_tension) >= c.tuning_tension_floor
     if not c.allow_divergence:
         ok &= ~np.asarray(diverged, bool)
     return ok

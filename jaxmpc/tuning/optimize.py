@@ -60,7 +60,7 @@ def _violates(setup: Setup, theta, batch, base_gains, base_hp, aux) -> jax.Array
     from jaxmpc.tuning.objective import with_controls
 
     c = setup.constraints
-    bad = jnp.min(aux["min_tension"]) < c.tension_floor
+    bad = jnp.min(aux["min_tension"]) < c.tuning_tension_floor
     if not c.allow_divergence:
         bad = bad | jnp.any(aux["diverged"])
     if c.check_rho:

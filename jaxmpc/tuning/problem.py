@@ -155,6 +155,9 @@ class Problem:
       objective: Objective over the variants.
       constraints: jaxmpc.constraints.Constraints.
       fixed: parameter values that are not searched (e.g. {"kb": 0.0}).
+      holdout: held-out variants (a batched Scenario, same dtype) on which the
+        final check requires the constraints when `constraints.holdout`; never
+        searched on. None: no held-out check.
     """
 
     cfg: LoopConfig
@@ -165,6 +168,12 @@ class Problem:
     objective: Objective = Objective()
     constraints: cons.Constraints = cons.Constraints()
     fixed: dict = field(default_factory=dict)
+    holdout: Scenario | None = None
+
+    def __post_init__(self):
+        if self.constraints.holdout and self.holdout is None:
+            raise ValueError("constraints.holdout: got True without held-out variants "
+                             "(Problem.holdout is None)")
 
     def __hash__(self):  # identity: a Problem holds arrays
         return id(self)
@@ -179,6 +188,13 @@ class Problem:
     @property
     def n_variants(self) -> int:
         return int(jax.tree_util.tree_leaves(self.batch)[0].shape[0])
+
+    @property
+    def n_holdout(self) -> int:
+        """Held-out variants the final check runs (0 without `constraints.holdout`)."""
+        if not self.constraints.holdout:
+            return 0
+        return int(jax.tree_util.tree_leaves(self.holdout)[0].shape[0])
 
 
 def group_name(group: dict) -> str:

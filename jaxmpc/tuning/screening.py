@@ -235,6 +235,10 @@ class Check(NamedTuple):
       settled: the plant has stopped moving (position: end_speed below
         `speed_tol`) and the error sits in the settling band at the end of the
         window: a loss window that ends while the plant still moves is a bug.
+      holdout_objective: the objective on the held-out variants (nan without
+        `constraints.holdout`): reported, never searched on.
+      holdout_min_tension (M,), holdout_diverged (M,): per held-out variant
+        (empty without); `feasible` requires the floor and no divergence there.
     """
 
     objective: float
@@ -247,6 +251,9 @@ class Check(NamedTuple):
     end_speed: float
     end_error: float
     settled: bool
+    holdout_objective: float = float("nan")
+    holdout_min_tension: np.ndarray = np.zeros(0)
+    holdout_diverged: np.ndarray = np.zeros(0, bool)
 
 
 END_TAIL = 0.2  # s: the end of the window inspected by `check`
@@ -276,7 +283,8 @@ def _check_fn(cfg: LoopConfig, weights: LossWeights, fixed_items: tuple):
 def check(problem: Problem, group: dict, params: dict) -> Check:
     """Re-evaluates one controller (params: scalars or (n,) arrays) on every
     tuning variant with traces: objective, constraints, and whether the loss
-    window ends after the plant has settled."""
+    window ends after the plant has settled; with `constraints.holdout` also on
+    the held-out variants (their objective reported, their constraints required)."""
     cfg = problem.group_cfg(group).replace(checkpoint=False).replace(traces=True)
     dtype = problem.batch.model.mass.dtype
     n = cfg.n_joints
@@ -285,10 +293,12 @@ def check(problem: Problem, group: dict, params: dict) -> Check:
     pv = {k: jnp.broadcast_to(jnp.asarray(np.asarray(v, np.float64), dtype), (n,))
           if k not in ("hp", "lam") else jnp.asarray(float(np.asarray(v).ravel()[0]), dtype)
           for k, v in sorted(params.items())}
-    static = (cfg, problem.loss, fixed)
-    args = (pv, problem.batch)
-    out = {k: np.asarray(v) for k, v in _compiled(_check_fn(*static), args,
-                                                  ("check",) + static)(*args).items()}
+    def run(batch, static=(cfg, problem.loss, fixed)):
+        args = (pv, batch)
+        return {k: np.asarray(v) for k, v in _compiled(_check_fn(*static), args,
+                                                       ("check",) + static)(*args).items()}
+
+    out = run(problem.batch)
     static = (problem.group_cfg(group).replace(quantize=False, checkpoint=False), tuple(pv), fixed)
     args = (jax.tree_util.tree_map(lambda x: x[None], pv), problem.batch)
     rho = float(np.max(_compiled(rho_fn(*static), args, ("rho",) + static)(*args)))
@@ -299,5 +309,16 @@ def check(problem: Problem, group: dict, params: dict) -> Check:
     end_speed = float(np.max(out["end_speed"]))
     end_error = float(np.max(out["end_error"]))
     settled = end_error <= cfg.band and (cfg.task != "position" or end_speed <= END_SPEED_TOL)
+    held = {}
+    if problem.n_holdout:
+        # The held-out draws: the plain floor (no margin) and no divergence, on variants
+        # nothing was searched on; rho is left to the tuning variants (a held-out
+        # variant differs by its noise draws, which the noise-free linearisation omits).
+        h = run(problem.holdout)
+        held = dict(holdout_objective=float(aggregate(jnp.asarray(h["loss"]), problem.objective)),
+                    holdout_min_tension=h["min_tension"], holdout_diverged=h["diverged"])
+        feas &= bool(np.min(h["min_tension"]) >= c.tension_floor)
+        if not c.allow_divergence:
+            feas &= not bool(np.any(h["diverged"]))
     return Check(obj, out["loss"], out["sse"], out["min_tension"], out["diverged"], rho, feas,
-                 end_speed, end_error, bool(settled))
+                 end_speed, end_error, bool(settled), **held)

@@ -441,7 +441,11 @@ def search(problem: Problem, budget: Budget = Budget(), *, seed: int = 0,
                 hp_nb["real"] = hp
         else:
             ch = check(problem, c.group, params)
-        rollouts += problem.n_variants * (len(hp_nb) if hp_nb else 1)
+        rollouts += (problem.n_variants + problem.n_holdout) * (len(hp_nb) if hp_nb else 1)
+        if problem.n_holdout:
+            log(f"  check {group_name(c.group)} from {c.source}: {ch.objective:.6g}, feasible "
+                f"{ch.feasible} (min tension {np.min(ch.min_tension):.3g} N tuning, "
+                f"{np.min(ch.holdout_min_tension):.3g} N held out)")
         checked.append((c._replace(params=params, loss=ch.objective, rho=ch.rho,
                                    min_tension=float(np.min(ch.min_tension))), ch, hp_nb))
     feasible = [x for x in checked if x[1].feasible]
@@ -450,12 +454,14 @@ def search(problem: Problem, budget: Budget = Budget(), *, seed: int = 0,
                            "the constraints")
     best, best_check, best_nb = min(feasible, key=lambda x: x[1].objective)
     log(f"  best {group_name(best.group)} from {best.source}: {best.loss:.6g} "
-        f"(rho {best.rho:.5f}, min tension {best.min_tension:.3g} N)")
+        f"(rho {best.rho:.5f}, min tension {best.min_tension:.3g} N"
+        + (f"; held out: {best_check.holdout_objective:.6g}, min tension "
+           f"{np.min(best_check.holdout_min_tension):.3g} N)" if problem.n_holdout else ")"))
 
     init_check = None
     if initial is not None:
         init_check = check(problem, initial_group or {}, initial)
-        rollouts += problem.n_variants
+        rollouts += problem.n_variants + problem.n_holdout
     edges = {}
     for k, v in best.params.items():
         if k in problem.space:

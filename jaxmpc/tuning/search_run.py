@@ -90,6 +90,8 @@ BUDGET_SCHEMA = Table({
 CONSTRAINTS_SCHEMA = Table({
     "rho_margin": Number(0.0, 1.0, hi_open=True, default=cons.DEFAULT_RHO_MARGIN),
     "tension_floor": Number(None, None, unit="N", default=cons.DEFAULT_TENSION_FLOOR),
+    "tension_margin": Number(0.0, None, unit="N", default=0.0),
+    "holdout": Flag(default=False),
     "allow_divergence": Flag(default=False),
     "check_rho": Flag(default=True),
 }, default={})
@@ -211,10 +213,13 @@ def build_problem(s: dict) -> tuple[S.Problem, list]:
     cfg = spec.cfg
     base = cast(ro.default_scenario(cfg, seed=spec.variants.seed), dtype)
     batch, rows = variants_from_spec(cfg, spec.variants, base)
+    holdout = None
+    if s["constraints"].holdout:
+        holdout, _ = variants_from_spec(cfg, spec.holdout, base)
     loss = LossWeights(**{k: (None if v is None else float(v)) for k, v in spec["loss"].items()})
     objective = Objective(spec["objective"]["kind"], float(spec["objective"]["alpha"]))
     problem = S.Problem(cfg, batch, s["space"], s["groups"], loss, objective,
-                        s["constraints"], s["fixed"])
+                        s["constraints"], s["fixed"], holdout)
     return problem, rows
 
 
@@ -282,11 +287,21 @@ def write_result(path, s: dict, problem: S.Problem, res: S.SearchResult, meta: d
         tension_floor=c.tension_floor if cfg.plant == "cable_robot" else None,
         diverged_variants=int(np.sum(ch.diverged)), feasible=ch.feasible,
         edges=", ".join(f"{k}:{v}" for k, v in sorted(res.edges.items())) or "none")
+    if c.tension_margin or c.holdout:  # recorded only where used: older files stay as they were
+        robot = cfg.plant == "cable_robot"
+        tables["metadata.constraints"].update(
+            tension_margin=c.tension_margin if robot else None,
+            tuning_tension_floor=c.tuning_tension_floor if robot else None,
+            holdout_variants=problem.n_holdout,
+            holdout_min_tension=(float(np.min(ch.holdout_min_tension))
+                                 if robot and problem.n_holdout else None),
+            holdout_diverged_variants=int(np.sum(ch.holdout_diverged)))
     tables["metadata.criterion"] = dict(
         loss=ch.objective, loss_description=problem.loss.describe(),
         objective=problem.objective.kind, duration=cfg.duration, quantize=cfg.quantize,
         variants=problem.n_variants, end_speed=ch.end_speed, end_error=ch.end_error,
         settled_at_window_end=ch.settled,
+        **({"holdout_loss": ch.holdout_objective} if problem.n_holdout else {}),
         loss_before=None if res.initial is None else res.initial.objective,
         rho_before=None if res.initial is None else res.initial.rho,
         min_tension_before=(None if res.initial is None or cfg.plant != "cable_robot"
@@ -400,6 +415,10 @@ def run_search_spec(spec_path, out_dir, *, install: bool = False, force: bool = 
             min_tension=float(np.min(res.initial.min_tension)),
             feasible=res.initial.feasible),
         groups=res.groups, budget=res.budget)
+    if problem.n_holdout:
+        summary["holdout"] = dict(variants=problem.n_holdout, loss=res.check.holdout_objective,
+                                  min_tension=float(np.min(res.check.holdout_min_tension)),
+                                  diverged=int(np.sum(res.check.holdout_diverged)))
     summary_path.write_text(json.dumps(summary, indent=1, default=float))
     if verbose:
         b = res.budget
@@ -407,6 +426,10 @@ def run_search_spec(spec_path, out_dir, *, install: bool = False, force: bool = 
               f"({init_source}) -> {summary['loss']:.6g}; rho {summary['rho']:.5f}; "
               f"min tension {summary['min_tension']:.4g}; settled {summary['settled']}; "
               f"edges {res.edges or 'none'}")
+        if problem.n_holdout:
+            h = summary["holdout"]
+            print(f"held out ({h['variants']} variants, never searched on): loss {h['loss']:.6g}; "
+                  f"min tension {h['min_tension']:.4g}; diverged {h['diverged']}")
         print(f"budget: {b['rollouts']} rollouts, {b['gradient_evaluations']} gradient "
               f"evaluations, {b['wall_s_without_compile']:.1f} s + {b['compile_s']:.1f} s "
               f"compile ({b['wall_s_total']:.1f} s total)")
