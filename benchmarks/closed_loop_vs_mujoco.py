@@ -26,6 +26,7 @@ Usage:
   python benchmarks/closed_loop_vs_mujoco.py --cpu-devices 1     # one XLA device
   python benchmarks/closed_loop_vs_mujoco.py --noise-draws       # + the loop drawing noise
   python benchmarks/closed_loop_vs_mujoco.py --widths 0 128       # + one vmap a device, slices of 128
+  python benchmarks/closed_loop_vs_mujoco.py --backends cpu_kernel  # + the plant step in C++
   JAXMPC_SMOKE=1 JAX_PLATFORMS=cpu python benchmarks/closed_loop_vs_mujoco.py
 """
 
@@ -88,15 +89,17 @@ def mujoco_runner(n: int, periods: int, threads: int):
     return run, substeps, pool.close
 
 
-def jax_runner(n: int, periods: int, sensor_noise: bool = False, width="default"):
+def jax_runner(n: int, periods: int, sensor_noise: bool = False, width="default",
+               backend: str = "jax"):
     """(a function that runs the JAX closed loop once, its variant-steps): the batch
     sharded over every device of JAX's default backend and run as a sweep runs it
     (`batching.batched_program`: on a CPU each device's rows in slices of `width`,
     "default": jaxmpc's, None: one vmap). No variant has sensor noise (MuJoCo's side has
     no sensors), so by default the loop draws none; sensor_noise draws it anyway (a
-    zero-std draw per step, the loop before LoopConfig.sensor_noise)."""
+    zero-std draw per step, the loop before LoopConfig.sensor_noise). backend: the
+    plant step's (`LoopConfig.backend`: "cpu_kernel" runs it as one C++ kernel)."""
     cfg = ro.LoopConfig(plant="cable_robot", task="position", controller="mpc",
-                        duration=periods * 2e-3, sensor_noise=sensor_noise)
+                        duration=periods * 2e-3, sensor_noise=sensor_noise, backend=backend)
     sharding = variant_sharding()
     sc = jax.device_put(batched_scenario(ro.default_scenario(cfg), n), sharding)
     f = batching.batched_program(partial(ro.rollout, cfg), sharding, width)
@@ -128,6 +131,9 @@ def main() -> None:
     ap.add_argument("--noise-draws", action="store_true",
                     help="also time the JAX loop drawing (zero) sensor noise each period, "
                          "in the same alternation (the loop before LoopConfig.sensor_noise)")
+    ap.add_argument("--backends", nargs="*", default=[],
+                    help="also time the JAX loop with these plant backends (cpu_kernel: the "
+                         "plant step as one C++ kernel), in the same alternation")
     args = ap.parse_args()
     n_dev = split_cpu(args.cpu_devices)
     print(device_line())
@@ -146,6 +152,8 @@ def main() -> None:
         for w in args.widths:
             label = f"in slices of {w}" if w else "one vmap a device"
             drawn[label] = jax_runner(n, args.periods, width=w or None)[0]
+        for b in args.backends:
+            drawn[f"backend {b}"] = jax_runner(n, args.periods, backend=b)[0]
         for run in drawn.values():
             run()  # compile
         mujoco = {} if args.no_mujoco else {

@@ -129,8 +129,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="replace an existing results folder (only one jaxmpc wrote)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--chunk-size", type=int, help="variants per compiled call (overrides the spec)")
-    p.add_argument("--backend", help="plant backend: jax, mjx or pallas (the robot's plant step "
-                                     "as one fused GPU kernel; overrides the spec)")
+    p.add_argument("--backend", help="plant backend: jax, mjx, pallas (the robot's plant step "
+                                     "as one fused GPU kernel) or cpu_kernel (the same as one "
+                                     "C++ kernel on the CPU); overrides the spec")
     p.add_argument("--no-replays", action="store_true",
                    help="leave the replays of the worst flagged rows out of report.html")
     p.set_defaults(func=_sweep, sharded=True)

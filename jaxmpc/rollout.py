@@ -46,8 +46,9 @@ class LoopConfig:
       controller: "mpc" (closed form, or general when Hc is set) or "pid".
       duration: simulated time [s].
       Ts: control period [s].
-      backend: "jax" (hand-written plant), "mjx" (MuJoCo MJX) or "pallas" (the
-        robot's hand-written plant, its step one fused GPU kernel under vmap).
+      backend: "jax" (hand-written plant), "mjx" (MuJoCo MJX), "pallas" (the
+        robot's hand-written plant, its step one fused GPU kernel under vmap) or
+        "cpu_kernel" (the same step as one C++ kernel on the CPU).
       disturbance, reference, predictor, Hc: see `control.mpc_controller`.
       hp_max: longest horizon any variant may use (reference preview and the
         general solver's masking) [steps].

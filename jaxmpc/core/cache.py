@@ -168,6 +168,8 @@ def exported(fn, args: tuple, key: str, folder: str | os.PathLike | None = None)
 
     import jax
 
+    from jaxmpc.core import ckernel
+
     folder = Path(folder) if folder is not None else _export_folder()
     if folder is None or not _serializable(args):
         return fn
@@ -180,12 +182,15 @@ def exported(fn, args: tuple, key: str, folder: str | os.PathLike | None = None)
     leaves, tree = jax.tree_util.tree_flatten(args)
     try:
         program = jax.export.deserialize(bytearray(path.read_bytes()))
+        # The CPU kernels it calls (backend "cpu_kernel"), from their cached libraries.
+        ckernel.load_targets(program.mlir_module())
     except Exception:  # noqa: BLE001 - missing, truncated or from another jax: trace anew
         # The fused plant kernel (backend "pallas") is a Triton custom call, compiled for
-        # this card's architecture: the key names the card.
+        # this card's architecture: the key names the card. The CPU kernels are custom
+        # calls registered while the program traces (`ckernel.DisabledChecks`).
         flat = jax.jit(lambda *xs: fn(*jax.tree_util.tree_unflatten(tree, xs)))
-        program = jax.export.export(flat, disabled_checks=[
-            jax.export.DisabledSafetyCheck.custom_call(t) for t in TRITON_TARGETS])(*leaves)
+        program = jax.export.export(flat, disabled_checks=ckernel.DisabledChecks(
+            [jax.export.DisabledSafetyCheck.custom_call(t) for t in TRITON_TARGETS]))(*leaves)
         try:
             folder.mkdir(parents=True, exist_ok=True)
             tmp = path.with_suffix(f".{os.getpid()}.tmp")

@@ -38,10 +38,11 @@ def rk4(f: Callable[[Y], Y], y: Y, h, stages: str = "scan", has_aux: bool = Fals
     dtype = jnp.result_type(*jax.tree_util.tree_leaves(y))
     fa = f if has_aux else (lambda x: (f(x), None))
     if stages == "unrolled":
-        acc, k = y, None
+        acc, k, first = y, None, None
         for i, (shift, weight) in enumerate(zip(_STAGE_SHIFT, _STAGE_WEIGHT)):
             k, aux = fa(y if k is None else _axpy(jnp.asarray(shift, dtype) * h, k, y))
-            first = aux if i == 0 else first
+            if i == 0:
+                first = aux
             acc = _axpy(jnp.asarray(weight, dtype) * h, k, acc)
         return (acc, first) if has_aux else acc
     zeros = jax.tree_util.tree_map(jnp.zeros_like, y)

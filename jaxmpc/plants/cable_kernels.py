@@ -198,14 +198,16 @@ def _semi_implicit_euler(p, position, quat, v, w, torque, h, gyroscopic, stages:
 
 
 def advance(p, s, tau, h, substeps: int, gyroscopic: int, integrator: int = RK4,
-            loops: bool = False, tensions: bool = False):
+            loops: bool = False, tensions: bool = False, stages: str | None = None):
     """`substeps` substeps of h [s] on s = (position, quat, velocity, omega) as tuples
     of scalars, under torques tau (tuple of 6) [N m]: written out, or with `loops`
     in `lax.fori_loop`s over the substeps and the RK4 stages (one evaluation in the
     code: the GPU kernel's form, `cable_pallas`). With `tensions` (not with `loops`),
-    (s, the cable tensions (6,) [N] at the start, from the first evaluation)."""
+    (s, the cable tensions (6,) [N] at the start, from the first evaluation).
+    `stages`: how the RK4 stages are written (`integrators.rk4`; default "fori"
+    with `loops`, else "scan"; "unrolled" for the CPU kernel, `cable_ckernel`)."""
     sub = _rkmk4 if integrator == RK4 else _semi_implicit_euler
-    stages = "fori" if loops else "scan"
+    stages = stages or ("fori" if loops else "scan")
     one = lambda s: sub(p, *s, tau, h, gyroscopic, stages)  # noqa: E731
     if loops:
         if tensions:

@@ -28,9 +28,10 @@ from jaxmpc.core.quaternions import identity_quaternion
 from jaxmpc.plants import cable_robot, pendulum
 from jaxmpc.plants.base import Plant
 
-BACKENDS = ("jax", "mjx", "pallas")
+BACKENDS = ("jax", "mjx", "pallas", "cpu_kernel")
 PALLAS_PLANTS = ("cable_robot",)
-"""Plants whose step has a fused kernel (`jaxmpc.plants.cable_pallas`)."""
+"""Plants whose step has a fused kernel (`jaxmpc.plants.cable_pallas` on a GPU,
+`jaxmpc.plants.cable_ckernel` on a CPU: backends "pallas" and "cpu_kernel")."""
 
 
 class PlantKind(NamedTuple):
@@ -170,15 +171,23 @@ def check_backend(name: str, backend: str) -> None:
     """Raises ValueError for an unknown backend, or one that `name` does not have."""
     if backend not in BACKENDS:
         raise ValueError(f"backend: got {backend!r}; expected one of {BACKENDS}")
-    if backend == "pallas" and name not in PALLAS_PLANTS:
-        raise ValueError(f"backend: 'pallas' exists for {PALLAS_PLANTS} only; got plant {name!r}")
+    if backend in ("pallas", "cpu_kernel") and name not in PALLAS_PLANTS:
+        raise ValueError(f"backend: {backend!r} exists for {PALLAS_PLANTS} only; got plant "
+                         f"{name!r}")
+    if backend == "cpu_kernel":
+        from jaxmpc.core import ckernel
+
+        if not ckernel.available():
+            raise ValueError("backend: 'cpu_kernel' needs a C++ compiler (none found: install "
+                             "g++ or set CXX) and XLA's FFI headers (jax.ffi.include_dir())")
 
 
 def dynamics(name: str, backend: str = "jax") -> Plant:
     """The plant contract of `name` on `backend`: "jax", hand-written; "mjx", MuJoCo
     MJX (imported on demand, so that `import jaxmpc` never imports mujoco); "pallas",
     the hand-written plant whose step runs as one fused kernel under vmap (on a GPU;
-    elsewhere in Pallas' interpreter, slowly; see `jaxmpc.plants.cable_pallas`)."""
+    elsewhere in Pallas' interpreter, slowly; see `jaxmpc.plants.cable_pallas`);
+    "cpu_kernel", the same step as one C++ kernel on the CPU (`jaxmpc.plants.cable_ckernel`)."""
     check_backend(name, backend)
     if backend == "mjx":
         from jaxmpc.plants import mjx
@@ -188,6 +197,11 @@ def dynamics(name: str, backend: str = "jax") -> Plant:
         from jaxmpc.plants import cable_pallas
 
         return get(name).dynamics._replace(step=cable_pallas.step, step_with_tensions=None)
+    if backend == "cpu_kernel":
+        from jaxmpc.plants import cable_ckernel
+
+        return get(name).dynamics._replace(step=cable_ckernel.step,
+                                           step_with_tensions=cable_ckernel.step_with_tensions)
     return get(name).dynamics
 
 
