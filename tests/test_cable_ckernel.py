@@ -113,7 +113,7 @@ def test_generator_prints_a_function_exactly_and_names_what_it_cannot():
     def f(a, b):
         x = a[0, :] * b[1, :] + jnp.sqrt(a[1, :] ** 2 + 1.0)
         y = jnp.where(x > 2.0, x, -x) / b[0, :]
-        return jnp.stack([x, y, jnp.maximum(x, y), jnp.abs(y)])
+        return jnp.stack([x, y, jnp.maximum(x, y), jnp.abs(y), (x > 2.0).astype(x.dtype)])
 
     rng = np.random.default_rng(0)
     a, b = rng.uniform(0, 3, (2, 16)), rng.uniform(0.5, 1.5, (2, 16))

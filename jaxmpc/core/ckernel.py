@@ -85,6 +85,17 @@ def _literal(x) -> str:
     return f"vconst(T({v.hex()}))"
 
 
+def _paired(name: str, a: list, b: list) -> tuple[list, list]:
+    """The elements of a binary operation's operands, a scalar repeated against an array."""
+    if len(a) == len(b):
+        return a, b
+    if len(a) == 1:
+        return a * len(b), b
+    if len(b) == 1:
+        return a, b * len(a)
+    raise Unsupported(f"ckernel: {name} of operands with {len(a)} and {len(b)} elements")
+
+
 class _Printer:
     """Prints one jaxpr as C++ statements on vectors of W lanes."""
 
@@ -117,18 +128,14 @@ class _Printer:
         # Any other use of a whole kernel input loads all its rows.
         ins = [[self.fresh(f"vload(in{x[1]} + {k} * lanes + j)") for k in range(x[2])]
                if isinstance(x, tuple) else x for x in ins]
-        if name in _BINARY:
-            a, b = ins
-            n = max(len(a), len(b))
-            a, b = (a * n if len(a) == 1 else a), (b * n if len(b) == 1 else b)
-            return [[self.fresh(f"{x} {_BINARY[name]} {y}") for x, y in zip(a, b)]]
-        if name in ("max", "min"):
-            a, b = ins
-            op = ">" if name == "max" else "<"
+        if name in _BINARY or name in _COMPARE or name in ("max", "min"):
+            a, b = _paired(name, *ins)
+            if name in _BINARY:
+                return [[self.fresh(f"{x} {_BINARY[name]} {y}") for x, y in zip(a, b)]]
+            if name in _COMPARE:  # a lane mask (0 or -1 per lane)
+                return [[self.fresh(f"{x} {_COMPARE[name]} {y}") for x, y in zip(a, b)]]
+            op = ">" if name == "max" else "<"  # (unlike XLA's, not NaN-propagating)
             return [[self.fresh(f"({x} {op} {y}) ? {x} : {y}") for x, y in zip(a, b)]]
-        if name in _COMPARE:
-            a, b = ins
-            return [[self.fresh(f"{x} {_COMPARE[name]} {y}") for x, y in zip(a, b)]]
         if name == "select_n":
             pred, *cases = ins
             if len(cases) != 2:
@@ -149,9 +156,19 @@ class _Printer:
                 out.append(r)
             return [out]
         if name == "convert_element_type":
+            src, dst = eqn.invars[0].aval.dtype, np.dtype(p["new_dtype"])
+            if not np.issubdtype(dst, np.floating):
+                raise Unsupported(f"ckernel: a conversion to {dst}")
+            if src == np.bool_:  # a lane mask to 0.0 / 1.0
+                return [[self.fresh(f"({m}) ? vconst(T(1)) : vconst(T(0))") for m in ins[0]]]
             return [ins[0]]
         if name in _IDENTITY:
-            return [ins[0]]
+            size = int(np.prod(eqn.outvars[0].aval.shape))
+            if len(ins[0]) == size:
+                return [ins[0]]
+            if len(ins[0]) == 1:  # a scalar broadcast
+                return [ins[0] * size]
+            raise Unsupported(f"ckernel: {name} that repeats more than one value")
         if name in ("concatenate", "stack"):
             if p.get("dimension", p.get("axis", 0)) != 0 and any(len(x) > 1 for x in ins):
                 raise Unsupported(f"ckernel: {name} along an inner axis")
@@ -194,18 +211,16 @@ def source(fn, in_rows: tuple, dtype) -> tuple[str, int]:
         raise Unsupported("ckernel: the output is not one value per row")
     body = "\n".join(pr.lines)
     stores = "\n".join(f"  vstore(out + {k} * lanes + j, {x});" for k, x in enumerate(out))
-    args = ", ".join(f"ffi::Buffer<ffi::DataType::{'F32' if dtype == np.float32 else 'F64'}> in{i}_"
-                     for i in range(len(in_rows)))
-    binds = "".join(f".Arg<ffi::Buffer<ffi::DataType::{'F32' if dtype == np.float32 else 'F64'}>>()"
-                    for _ in in_rows)
+    buf = f"ffi::Buffer<ffi::DataType::{'F32' if dtype == np.float32 else 'F64'}>"
+    args = ", ".join(f"{buf} in{i}_" for i in range(len(in_rows)))
+    binds = "".join(f".Arg<{buf}>()" for _ in in_rows)
     ptrs = "\n".join(f"  const T* in{i} = in{i}_.typed_data();" for i in range(len(in_rows)))
     text = (_PRELUDE.format(T=_CTYPE[dtype], W=W)
             + "\nnamespace ffi = xla::ffi;\n\n"
             + "static inline void one(const T* " + ", const T* ".join(
                 f"in{i}" for i in range(len(in_rows)))
             + ", T* out, int64_t lanes, int64_t j) {\n" + body + "\n" + stores + "\n}\n\n"
-            + f"static ffi::Error impl({args}, ffi::ResultBuffer<ffi::DataType::"
-            + f"{'F32' if dtype == np.float32 else 'F64'}> out_) {{\n"
+            + f"static ffi::Error impl({args}, ffi::Result<{buf}> out_) {{\n"
             + ptrs + "\n  T* out = out_->typed_data();\n"
             + "  const auto dims = out_->dimensions();\n"
             + "  const int64_t lanes = dims.back();\n"
@@ -220,7 +235,7 @@ def source(fn, in_rows: tuple, dtype) -> tuple[str, int]:
             + f", out + b * {out_rows} * lanes, lanes, j);\n"
             + "  return ffi::Error::Success();\n}\n\n"
             + "XLA_FFI_DEFINE_HANDLER_SYMBOL(handler, impl, ffi::Ffi::Bind()" + binds
-            + f".Ret<ffi::Buffer<ffi::DataType::{'F32' if dtype == np.float32 else 'F64'}>>());\n")
+            + f".Ret<{buf}>());\n")
     return text, out_rows
 
 
