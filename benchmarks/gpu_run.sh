@@ -8,7 +8,9 @@
 # only and closed loop, both plants) or backend_robot; stages (per-stage costs);
 # sweep_105k (`jaxmpc sweep` of sweeps/hp_mismatch_payload.toml, then once more with the
 # compile cache warm: sweep_105k_warm); sweep_1m (sweeps/gpu_million.toml); cpu_ratio
-# (closed loop vs MuJoCo C on two pinned host cores); kernel (the robot's plant step, XLA
+# (closed loop vs MuJoCo C on two pinned host cores, and with the plant step as one C++
+# kernel where the host has g++); latency (the control step's latency, one pinned host
+# core); kernel (the robot's plant step, XLA
 # against the fused Pallas kernel); loop_pallas (the robot's closed loop on both steps);
 # sweep_105k_pallas (the 105k spec with backend = "pallas", cold cache; a second run of it
 # finds the cache warm); stages_pallas (the per-stage table with the fused plant step);
@@ -88,9 +90,15 @@ sweep_1m) log "sweep gpu_million (1.2M variants)"
   sweep gpu_million $([ "$SMOKE" != "0" ] && echo "$SWEEP" || echo sweeps/gpu_million.toml) \
     ${CAP[sweep_1m]} ;;
 cpu_ratio) log "closed loop vs MuJoCo C on 2 pinned host cores (JAX on the CPU)"
+  # With a C++ compiler on the host, also the plant step as one C++ kernel (cpu_kernel).
   JAX_PLATFORMS=cpu timeout ${CAP[cpu]} taskset -c 0,1 python3 benchmarks/closed_loop_vs_mujoco.py \
-    --threads 2 $([ "$SMOKE" != "0" ] && echo "--batches 32") 2>&1 | quiet \
+    --threads 2 $([ "$SMOKE" != "0" ] && echo "--batches 32") \
+    $(command -v g++ >/dev/null && echo "--backends cpu_kernel") 2>&1 | quiet \
     | tee "$OUT/closed_loop_vs_mujoco_cpu2.txt" ;;
+latency) log "control latency, one pinned host core (JAX on the CPU)"
+  JAX_PLATFORMS=cpu timeout ${CAP[cpu]} python3 benchmarks/control_latency.py --no-osqp \
+    $([ "$SMOKE" != "0" ] && echo "--calls 50 --warmup 5 --batch 64") 2>&1 | quiet \
+    | tee "$OUT/control_latency_cpu1.txt" ;;
 kernel) log "robot plant step: XLA against the fused Pallas kernel"
   timeout ${CAP[kernel]} python3 benchmarks/plant_kernel.py \
     $([ "$SMOKE" != "0" ] || echo "--batches 100000 1000000") 2>&1 | quiet \
