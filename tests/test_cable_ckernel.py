@@ -90,12 +90,13 @@ def test_gradients_go_through_the_xla_step(batch):
 
 
 def test_closed_loop_on_cpu_kernel_equals_jax():
-    # 0.1 s of the position MPC on two variants of different mass: every metric within
+    # 0.1 s of the position PID (the plant is what differs; the PID compiles in a
+    # fraction of the MPC's time) on two variants of different mass: every metric within
     # 1e-9 relative (the plant steps differ by round-off, which the quantised encoders
     # could amplify only by flipping a count: none flips on this run).
     results = {}
     for backend in ("jax", "cpu_kernel"):
-        cfg = ro.LoopConfig(plant="cable_robot", task="position", controller="mpc",
+        cfg = ro.LoopConfig(plant="cable_robot", task="position", controller="pid",
                             duration=0.1, backend=backend)
         sc = ro.default_scenario(cfg)
         batched = jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), sc)
