@@ -26,6 +26,7 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import os
+import platform
 import re
 import shutil
 import subprocess
@@ -263,6 +264,18 @@ FLAGS = ("-O2", "-std=c++17", "-shared", "-fPIC", "-march=native", "-ffp-contrac
          "-fno-math-errno")
 """Compiler flags: no FMA contraction and no reassociation, so the arithmetic is fn's."""
 
+def _host() -> str:
+    """This CPU's architecture and instruction-set flags: with -march=native a library
+    is only valid where it was built, so a cache shared between machines keys on them."""
+    flags = ""
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = next((line for line in f if line.startswith(("flags", "Features"))), "")
+    except OSError:
+        pass
+    return platform.machine() + " " + " ".join(sorted(flags.split()))
+
+
 _LOCK = threading.Lock()
 _TARGETS: dict[str, str] = {}  # source hash -> registered FFI target name
 
@@ -270,7 +283,7 @@ _TARGETS: dict[str, str] = {}  # source hash -> registered FFI target name
 def build(text: str) -> str:
     """Compiles (or finds in the cache) the library of `text`, registers its handler
     with XLA's FFI on the CPU, and returns the target's name."""
-    digest = hashlib.sha256((text + repr(FLAGS)).encode()).hexdigest()[:20]
+    digest = hashlib.sha256((text + repr(FLAGS) + _host()).encode()).hexdigest()[:20]
     with _LOCK:
         if digest in _TARGETS:
             return _TARGETS[digest]
