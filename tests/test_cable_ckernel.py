@@ -5,12 +5,12 @@ the generator prints a function exactly and refuses what it cannot print."""
 
 from __future__ import annotations
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+
+import plant_kernels
 
 from jaxmpc import cable_robot as cr
 from jaxmpc import rollout as ro
@@ -34,59 +34,27 @@ N = 5  # variants: fewer than one vector (W = 8), so the padding lanes are exerc
 
 @pytest.fixture(scope="module")
 def batch():
-    p = cr.default_params()
-    rng = np.random.default_rng(5)
-    c = jnp.asarray(np.column_stack([rng.uniform(-0.15, 0.15, (N, 2)), rng.uniform(0.4, 1.4, N)]))
-    q = jax.vmap(cr.quat_exp)(jnp.asarray(rng.normal(scale=0.08, size=(N, 3))))
-    v = jnp.asarray(rng.normal(scale=0.5, size=(N, 3)))
-    w = jnp.asarray(rng.normal(scale=1.0, size=(N, 3)))
-    tau = jnp.asarray(rng.uniform(-0.6, 0.0, (N, 6)))
-    # Per-variant values differ from lane to lane, so that a kernel reading a parameter
-    # from the wrong lane fails the comparison.
-    mass = p.mass * jnp.asarray(1 + rng.uniform(-0.3, 0.3, N))
-    return p, cr.CableRobotState(c, q, v, w), tau, mass
+    return plant_kernels.batch(N)
 
 
-def _close(a, b, atol=SAME_CODE_ATOL):
-    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
-        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=0, atol=atol)
+def _jit(fn, *args):
+    return jax.jit(fn)
 
 
 def test_kernel_equals_the_xla_step(batch):
-    p, s, tau, mass = batch
-    for ps in (p, dataclasses.replace(p, integrator=1, substeps=3)):  # RK4 x 2; Euler x 3
-        shared = lambda step, ps=ps: jax.jit(jax.vmap(lambda s, t: step(ps, s, t, 2e-3)))  # noqa: E731
-        _close(shared(cable_ckernel.step)(s, tau), shared(cr.step)(s, tau))
-    # Per variant: the mass, one pulley radius (a per-axis parameter given as a scalar)
-    # and six viscous frictions (one per axis); with the tensions of the first evaluation.
-    radius = p.pulley_radius * (mass / p.mass)
-    friction = p.viscous_friction * jnp.linspace(0.5, 1.5, 6)[None, :] * (mass / p.mass)[:, None]
-    per_variant = lambda step: jax.jit(jax.vmap(  # noqa: E731
-        lambda m, r, f, s, t: step(dataclasses.replace(p, mass=m, pulley_radius=r,
-                                                       viscous_friction=f), s, t, 2e-3)))
-    args = (mass, radius, friction, s, tau)
-    _close(per_variant(cable_ckernel.step)(*args), per_variant(cr.step)(*args))
-    (s1, t1), (s2, t2) = (per_variant(cable_ckernel.step_with_tensions)(*args),
-                          per_variant(cr.step_with_tensions)(*args))
-    _close(s1, s2)
-    _close(t1, t2, TENSION_ATOL)
-    one = jax.tree_util.tree_map(lambda x: x[0], s)  # unbatched: the XLA step itself
-    unbatched = lambda step: jax.jit(lambda s, t: step(p, s, t, 2e-3))  # noqa: E731
-    _close(unbatched(cable_ckernel.step)(one, tau[0]), unbatched(cr.step)(one, tau[0]))
+    plant_kernels.check_step_equals_xla(cable_ckernel.step, batch, _jit, SAME_CODE_ATOL)
+    # With the tensions of the first evaluation, per-variant parameters.
+    p = batch[0]
+    args = plant_kernels.per_variant_args(batch)
+    (s1, t1), (s2, t2) = (
+        plant_kernels.per_variant(cable_ckernel.step_with_tensions, p, _jit, args)(*args),
+        plant_kernels.per_variant(cr.step_with_tensions, p, _jit, args)(*args))
+    plant_kernels.close(s1, s2, SAME_CODE_ATOL)
+    plant_kernels.close(t1, t2, TENSION_ATOL)
 
 
 def test_gradients_go_through_the_xla_step(batch):
-    p, s, tau, mass = batch
-    p = dataclasses.replace(p, integrator=1, substeps=1)  # one evaluation: a short compile
-
-    def loss(step, m):
-        out = jax.vmap(lambda mm, s, t: step(dataclasses.replace(p, mass=mm), s, t, 2e-3))(
-            m, s, tau)
-        return jnp.sum(out.position ** 2) + jnp.sum(out.angular_velocity)
-
-    g = jax.jit(jax.grad(lambda m: loss(cable_ckernel.step, m)))(mass)
-    np.testing.assert_allclose(g, jax.jit(jax.grad(lambda m: loss(cr.step, m)))(mass),
-                               rtol=1e-12)
+    plant_kernels.check_gradients_are_xla(cable_ckernel.step, batch)
 
 
 def test_closed_loop_on_cpu_kernel_equals_jax():
@@ -94,19 +62,8 @@ def test_closed_loop_on_cpu_kernel_equals_jax():
     # fraction of the MPC's time) on two variants of different mass: every metric within
     # 1e-9 relative (the plant steps differ by round-off, which the quantised encoders
     # could amplify only by flipping a count: none flips on this run).
-    results = {}
-    for backend in ("jax", "cpu_kernel"):
-        cfg = ro.LoopConfig(plant="cable_robot", task="position", controller="pid",
-                            duration=0.1, backend=backend)
-        sc = ro.default_scenario(cfg)
-        batched = jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), sc)
-        batched = batched._replace(plant=dataclasses.replace(
-            batched.plant, mass=batched.plant.mass * jnp.asarray([1.0, 1.1])))
-        results[backend] = jax.jit(jax.vmap(lambda s, cfg=cfg: ro.rollout(cfg, s)))(batched)
-    for a, b in zip(jax.tree_util.tree_leaves(results["jax"]),
-                    jax.tree_util.tree_leaves(results["cpu_kernel"])):
-        np.testing.assert_allclose(np.asarray(a, float), np.asarray(b, float), rtol=1e-9,
-                                   atol=1e-12)
+    r = plant_kernels.closed_loops(("jax", "cpu_kernel"), _jit, "pid", 0.1, masses=(1.0, 1.1))
+    plant_kernels.check_same_metrics(r["jax"], r["cpu_kernel"])
 
 
 def test_generator_prints_a_function_exactly_and_names_what_it_cannot():

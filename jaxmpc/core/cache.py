@@ -181,9 +181,10 @@ def exported(fn, args: tuple, key: str, folder: str | os.PathLike | None = None)
     # parameters) need no serialisation (the key holds the tree structure).
     leaves, tree = jax.tree_util.tree_flatten(args)
     try:
-        program = jax.export.deserialize(bytearray(path.read_bytes()))
+        serialized = path.read_bytes()
+        program = jax.export.deserialize(bytearray(serialized))
         # The CPU kernels it calls (backend "cpu_kernel"), from their cached libraries.
-        ckernel.load_targets(program.mlir_module())
+        ckernel.load_targets(serialized)
     except Exception:  # noqa: BLE001 - missing, truncated or from another jax: trace anew
         # The fused plant kernel (backend "pallas") is a Triton custom call, compiled for
         # this card's architecture: the key names the card. The CPU kernels are custom

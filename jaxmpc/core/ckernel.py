@@ -24,6 +24,7 @@ else a temporary folder).
 from __future__ import annotations
 
 import ctypes
+import functools
 import hashlib
 import os
 import platform
@@ -264,6 +265,8 @@ FLAGS = ("-O2", "-std=c++17", "-shared", "-fPIC", "-march=native", "-ffp-contrac
          "-fno-math-errno")
 """Compiler flags: no FMA contraction and no reassociation, so the arithmetic is fn's."""
 
+
+@functools.lru_cache(maxsize=1)
 def _host() -> str:
     """This CPU's architecture and instruction-set flags: with -march=native a library
     is only valid where it was built, so a cache shared between machines keys on them."""
@@ -315,10 +318,12 @@ def _register(digest: str, lib: Path) -> str:
     return name
 
 
-def load_targets(module_text: str) -> None:
-    """Registers every kernel a serialized program calls (its MLIR text names them),
-    from the cached libraries; raises FileNotFoundError when one is not cached."""
-    for digest in sorted(set(re.findall(TARGET_PREFIX + r"([0-9a-f]{20})", module_text))):
+def load_targets(serialized: bytes) -> None:
+    """Registers every kernel a serialized program (`jax.export`'s bytes) calls, from
+    the cached libraries; raises FileNotFoundError when one is not cached. The bytes
+    name each target verbatim, so no module is rebuilt to find them."""
+    found = re.findall(re.escape(TARGET_PREFIX.encode()) + rb"([0-9a-f]{20})", serialized)
+    for digest in sorted({d.decode() for d in found}):
         with _LOCK:
             if digest in _TARGETS:
                 continue

@@ -157,7 +157,7 @@ def fused(xla, lanes):
 
     @batched.def_vmap
     def _rule(axis_size, in_batched, *args):
-        out = lanes(*args, batched=(in_batched[0], *in_batched[1:]))
+        out = lanes(*args, batched=tuple(in_batched))
         return out, jax.tree_util.tree_map(lambda _: True, out)
 
     @jax.custom_jvp

@@ -293,15 +293,18 @@ def check(problem: Problem, group: dict, params: dict) -> Check:
     pv = {k: jnp.broadcast_to(jnp.asarray(np.asarray(v, np.float64), dtype), (n,))
           if k not in ("hp", "lam") else jnp.asarray(float(np.asarray(v).ravel()[0]), dtype)
           for k, v in sorted(params.items())}
-    def run(batch, static=(cfg, problem.loss, fixed)):
+    check_static = (cfg, problem.loss, fixed)
+
+    def run(batch):  # the check program on a batch of variants (tuning or held out)
         args = (pv, batch)
-        return {k: np.asarray(v) for k, v in _compiled(_check_fn(*static), args,
-                                                       ("check",) + static)(*args).items()}
+        return {k: np.asarray(v) for k, v in _compiled(
+            _check_fn(*check_static), args, ("check",) + check_static)(*args).items()}
 
     out = run(problem.batch)
-    static = (problem.group_cfg(group).replace(quantize=False, checkpoint=False), tuple(pv), fixed)
+    rho_static = (problem.group_cfg(group).replace(quantize=False, checkpoint=False), tuple(pv),
+                  fixed)
     args = (jax.tree_util.tree_map(lambda x: x[None], pv), problem.batch)
-    rho = float(np.max(_compiled(rho_fn(*static), args, ("rho",) + static)(*args)))
+    rho = float(np.max(_compiled(rho_fn(*rho_static), args, ("rho",) + rho_static)(*args)))
     obj = float(aggregate(jnp.asarray(out["loss"]), problem.objective))
     c = problem.constraints
     feas = bool(cons.feasible(c, np.array([rho]), np.array([np.min(out["min_tension"])]),
