@@ -11,6 +11,8 @@ of a jitted call). The rows:
   * with forward kinematics first (`cable_robot.forward_kinematics`, 4 Newton
     iterations warm-started 1 mm / 0.3 deg off), as the paper's robot runs;
   * the general position MPC (H_c = 3, causal prediction, Cholesky);
+  * the deployable full step (`jaxmpc.realtime`): AOT-compiled, and as generated
+    C++ called through ctypes (`native_position_step`, no JAX on the call path);
   * the PID and PD baselines (`jaxmpc.pid`), when that module exists.
 The paper's numbers (PID 506 us, predictive 281 us, PD 209 us) are the mean
 computation time on a QNX real-time PC of about 2009 and are shown for scale
@@ -68,6 +70,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from jaxmpc import cable_robot, mpc, realtime  # noqa: E402
+from jaxmpc.core import ckernel  # noqa: E402
 
 PAPER_US = {"pid": 506.0, "predictive": 281.0, "pd": 209.0}
 HP_VEL, HP_POS, HC = 11, 14, 3
@@ -185,6 +188,8 @@ def controllers(s):
         ("full step, AOT (realtime, array, FK x4)", ("rt", "array", 4), None, "predictive"),
         ("full step, AOT (realtime, array, FK x3)", ("rt", "array", 3), None, "predictive"),
         ("full step, AOT (realtime, unrolled, FK x3)", ("rt", "unrolled", 3), None, None),
+        ("full step, native C (realtime.native_position_step)", ("native", 1), None,
+         "predictive"),
         (f"general position MPC Hc={HC}, law only", gen_law, law_args + (s["u_prev"],), None),
         (f"general position MPC Hc={HC} + FK + terms", gen_full,
          fk_args + (s["r"], s["dr"], s["d"], s["u_prev"]), None),
@@ -234,6 +239,10 @@ def _interleaved(s, rounds: int = 40, per_round: int = 100):
         step, state = realtime.compiled_position_step(p, HP_POS, s["pos"], fk_iterations=it,
                                                       impl=impl)
         cands.append((f"realtime.compiled_position_step {impl} FK x{it}", step, (state, inputs)))
+    if ckernel.available():
+        step, state = realtime.native_position_step(p, HP_POS, s["pos"])
+        cands.append(("realtime.native_position_step (C, FK x1)", step,
+                      (state, np.asarray(inputs))))
     times = {name: [] for name, _, _ in cands}
     for _, f, a in cands:
         for _ in range(ARGS.warmup):
@@ -388,6 +397,22 @@ def main():
             jax.block_until_ready(compiled(*args))
             compile_s = time.perf_counter() - t0
             med, p90 = _median_us(compiled, *args)
+            table.append((name, med, p90, compile_s, paper))
+            continue
+        if isinstance(fn, tuple) and fn[0] == "native":
+            # jaxmpc.realtime.native_position_step: the same step as generated C++,
+            # called through ctypes (no JAX on the call path); compile_s includes g++.
+            if not ckernel.available():
+                table.append((name + " (no C++ compiler)", *(float("nan"),) * 3, paper))
+                continue
+            t0 = time.perf_counter()
+            step, state = realtime.native_position_step(s["p"], HP_POS, s["pos"],
+                                                        fk_iterations=fn[1])
+            inputs = np.asarray(jnp.concatenate([s["theta"], s["r"], s["dr"]]))
+            u, _ = step(state, inputs)
+            compile_s = time.perf_counter() - t0
+            assert np.all(np.isfinite(u)), name
+            med, p90 = _median_us(step, state, inputs)
             table.append((name, med, p90, compile_s, paper))
             continue
         if isinstance(fn, tuple) and fn[0] == "rt":

@@ -29,8 +29,10 @@ from typing import Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxmpc import cable_robot, control
+from jaxmpc.core import ckernel
 
 N = cable_robot.N_CABLES
 # Layout of the flat controller state (float vector):
@@ -108,3 +110,38 @@ def compiled_position_step(p: cable_robot.CableRobotParams, Hp, start, Ts: float
     hp = jnp.asarray(Hp, state0.dtype)
     fn = position_step_fn(p, hp, Ts, fk_iterations, impl)
     return jax.jit(fn).lower(state0, inputs0).compile(), state0
+
+
+class NativeStep:
+    """The position step as generated C++ called through ctypes (`native_position_step`):
+    `u, state = step(state, inputs)`, numpy arrays in and out, no JAX on the call path."""
+
+    def __init__(self, kernel: ckernel.Native):
+        self.kernel = kernel
+
+    def __call__(self, state, inputs) -> tuple[np.ndarray, np.ndarray]:
+        out = self.kernel(state, inputs)
+        return out[:N], out[N:]
+
+
+def native_position_step(p: cable_robot.CableRobotParams, Hp: float, start,
+                         Ts: float | None = None,
+                         fk_iterations: int = cable_robot.CLOSED_LOOP_FK_ITERATIONS):
+    """`position_step_fn` (impl "unrolled") printed as straight-line C++ and compiled
+    (`jaxmpc.core.ckernel`, one robot, no SIMD lanes); returns (step, state0 numpy).
+
+    The same arithmetic as the AOT step of impl "unrolled" (tested equal in float64),
+    with `p` and `Hp` compiled in as constants: a new model or horizon builds a new
+    library (cached). Needs a C++ compiler (`ckernel.available`); the dtype is p's.
+    """
+    if not ckernel.available():
+        raise RuntimeError("native_position_step: needs a C++ compiler (g++ or $CXX) and "
+                           "XLA's FFI headers; use compiled_position_step")
+    fn = position_step_fn(p, float(Hp), Ts, fk_iterations, impl="unrolled")
+
+    def one(state, inputs):  # (STATE_SIZE, 1), (3N, 1) -> (N + STATE_SIZE, 1)
+        u, new = fn(state[:, 0], inputs[:, 0])
+        return jnp.concatenate([u, new])[:, None]
+
+    state0 = np.asarray(initial_state(p, start))
+    return NativeStep(ckernel.Native(one, (STATE_SIZE, 3 * N), state0.dtype)), state0

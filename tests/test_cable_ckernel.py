@@ -78,8 +78,8 @@ def test_generator_prints_a_function_exactly_and_names_what_it_cannot():
     out = jax.jit(ckernel.kernel(f, (2, 2), np.float64))(a, b)
     ref = jax.vmap(lambda a, b: f(a[:, None], b[:, None])[:, 0], in_axes=(1, 1), out_axes=1)(a, b)
     np.testing.assert_array_equal(np.asarray(out), np.asarray(ref))
-    with pytest.raises(ckernel.Unsupported, match="'sin'"):
-        ckernel.source(lambda a: jnp.sin(a), (1,), np.float64)
+    with pytest.raises(ckernel.Unsupported, match="'tanh'"):
+        ckernel.source(lambda a: jnp.tanh(a), (1,), np.float64)
     with pytest.raises(ValueError, match="dtype"):
         ckernel.source(lambda a: a, (1,), np.int32)
 
@@ -99,3 +99,42 @@ def test_kernel_under_an_outer_vmap():
     x = np.random.default_rng(1).uniform(0.5, 2.0, (3, 2, 8))
     np.testing.assert_array_equal(np.asarray(jax.jit(jax.vmap(k))(x)),
                                   np.stack([np.asarray(k(xi)) for xi in x]))
+
+
+def _small_linear_algebra(a):
+    """A function of one variant's (12, 1) scalars using what the control step uses:
+    matrix products, reductions, jnp.diagonal (a gather behind a platform switch), iota
+    (jnp.eye), a transpose, a pad, sin and cos, and a cond on a computed bool."""
+    x = a[:, 0]
+    A, v = x[:9].reshape(3, 3), x[9:12]
+    y = A @ v
+    branch = jax.lax.cond(jnp.any(v > 1.0), lambda: y * 2.0, lambda: y - 1.0)
+    return jnp.concatenate([
+        y, A.T @ y, jnp.diagonal(A), jnp.sum(A, axis=0) + jnp.max(A, axis=1) - jnp.min(v),
+        jnp.eye(3) @ v, jnp.pad(v, (1, 1), constant_values=2.0), jnp.sin(v) * jnp.cos(v),
+        branch])[:, None]
+
+
+def test_generator_prints_products_reductions_gathers_and_branches():
+    # Against XLA on 16 variants, some taking each branch of the cond. 1e-14 relative:
+    # XLA's sin and cos are its own polynomials (libm's differ by an ulp), and XLA may
+    # sum a product in another order; everything else is the same operations.
+    a = np.random.default_rng(2).uniform(0.2, 1.4, (12, 16))
+    out = np.asarray(jax.jit(ckernel.kernel(_small_linear_algebra, (12,), np.float64))(a))
+    ref = np.asarray(jax.vmap(lambda c: _small_linear_algebra(c[:, None])[:, 0],
+                              in_axes=1, out_axes=1)(a))
+    taken = np.any(a[9:12] > 1.0, axis=0)
+    assert taken.any() and not taken.all()
+    np.testing.assert_allclose(out, ref, rtol=1e-14, atol=1e-15)
+
+
+def test_native_call_equals_the_batched_kernel():
+    # One variant through ctypes (width 1) against its lane of the W-wide kernel: the
+    # same statements on one lane instead of eight, so bit for bit.
+    a = np.random.default_rng(3).uniform(0.2, 1.4, (12, 8))
+    batched = np.asarray(ckernel.kernel(_small_linear_algebra, (12,), np.float64)(a))
+    native = ckernel.Native(_small_linear_algebra, (12,), np.float64)
+    for j in range(a.shape[1]):
+        np.testing.assert_array_equal(native(a[:, j]), batched[:, j])
+    with pytest.raises(ValueError):
+        native(a[:5, 0])  # the wrong size

@@ -13,6 +13,7 @@ import pytest
 
 from jaxmpc import cable_robot, control, realtime
 from jaxmpc import rollout as ro
+from jaxmpc.core import ckernel
 
 STEPS = 150  # 0.3 s of the move: the reference, FK and the law all change
 
@@ -23,7 +24,7 @@ def x64():
         yield
 
 
-@pytest.mark.parametrize("impl", ["array", "unrolled"])
+@pytest.mark.parametrize("impl", ["array", "unrolled", "native"])
 def test_aot_step_drives_the_plant_like_rollout(x64, impl):
     cfg = ro.LoopConfig(plant="cable_robot", task="position", controller="mpc",
                         duration=STEPS * 2e-3, quantize=False, traces=True)
@@ -31,8 +32,13 @@ def test_aot_step_drives_the_plant_like_rollout(x64, impl):
     traces = jax.jit(lambda s: ro.rollout(cfg, s))(sc).traces
     ref = ro.joint_reference(cfg, sc.model, sc.reference)
     p = sc.plant
-    step, state = realtime.compiled_position_step(p, 14.0, sc.reference.start, impl=impl)
-    assert isinstance(step, jax.stages.Compiled)
+    if impl == "native":  # the "unrolled" step as generated C++, called through ctypes
+        if not ckernel.available():
+            pytest.skip("no C++ compiler")
+        step, state = realtime.native_position_step(p, 14.0, sc.reference.start)
+    else:
+        step, state = realtime.compiled_position_step(p, 14.0, sc.reference.start, impl=impl)
+        assert isinstance(step, jax.stages.Compiled)
     plant = ro.plant_functions(cfg)
     plant_step = jax.jit(lambda s, u: plant.step(p, s, p.torque_constant * u, cfg.Ts))
     x = plant.initial_state(p, sc.reference)

@@ -45,11 +45,20 @@ W = 8
 TARGET_PREFIX = "jaxmpc_ckernel_"
 """Every FFI target this module registers is named TARGET_PREFIX + its source hash."""
 
-_BINARY = {"add": "+", "sub": "-", "mul": "*", "div": "/"}
+_BINARY = {"add": "+", "add_any": "+", "sub": "-", "mul": "*", "div": "/"}
 _COMPARE = {"lt": "<", "le": "<=", "gt": ">", "ge": ">=", "eq": "==", "ne": "!="}
+_LOGICAL = {"and": "&", "or": "|"}  # on lane masks
 _UNARY = {"neg": "-({})", "sqrt": "vsqrt({})", "rsqrt": "(T(1) / vsqrt({}))",
-          "abs": "vabs({})"}
-_IDENTITY = ("squeeze", "broadcast_in_dim", "reshape", "copy", "copy_p", "stop_gradient")
+          "abs": "vabs({})", "sin": "vsin({})", "cos": "vcos({})", "exp": "vexp({})",
+          "log": "vlog({})"}
+_REDUCE = {"reduce_sum": "{} + {}", "reduce_max": "({0} > {1}) ? {0} : {1}",
+           "reduce_min": "({0} < {1}) ? {0} : {1}", "reduce_or": "{} | {}",
+           "reduce_and": "{} & {}"}
+_IDENTITY = ("copy", "copy_p", "stop_gradient")
+# Operations that only move elements: printed by applying the primitive to the
+# operand's element indices (its other operands must be constants).
+_STRUCTURAL = ("squeeze", "broadcast_in_dim", "reshape", "transpose", "rev", "gather",
+               "dynamic_slice", "expand_dims")
 _INLINE = ("pjit", "closed_call", "custom_jvp_call", "custom_vjp_call", "jit")
 
 _CTYPE = {np.dtype(np.float32): "float", np.dtype(np.float64): "double"}
@@ -58,26 +67,23 @@ _PRELUDE = r"""
 #include <cmath>
 #include <cstdint>
 #include <cstring>
-#include "xla/ffi/api/ffi.h"
 
 typedef {T} T;
 typedef T V __attribute__((vector_size({W} * sizeof(T))));
 
 static inline V vload(const T* p) {{ V v; std::memcpy(&v, p, sizeof(V)); return v; }}
 static inline void vstore(T* p, V v) {{ std::memcpy(p, &v, sizeof(V)); }}
-static inline V vsqrt(V a) {{ V r; for (int l = 0; l < {W}; ++l) r[l] = std::sqrt(a[l]); return r; }}
-static inline V vabs(V a) {{ V r; for (int l = 0; l < {W}; ++l) r[l] = std::fabs(a[l]); return r; }}
+#define LANEWISE(name, f) \
+  static inline V name(V a) {{ V r; for (int l = 0; l < {W}; ++l) r[l] = f(a[l]); return r; }}
+LANEWISE(vsqrt, std::sqrt) LANEWISE(vabs, std::fabs) LANEWISE(vsin, std::sin)
+LANEWISE(vcos, std::cos) LANEWISE(vexp, std::exp) LANEWISE(vlog, std::log)
 static inline V vconst(T c) {{ return V{{}} + c; }}
+static inline auto vmask(bool b) {{ return vconst(T(0)) < vconst(T(b ? 1 : 0)); }}
 """
 
 
 class Unsupported(ValueError):
     """`fn` uses an operation this generator does not print."""
-
-
-def _constant(x) -> list:
-    """C expressions of a constant's elements, row-major."""
-    return [_literal(v) for v in np.asarray(x).ravel()]
 
 
 def _literal(x) -> str:
@@ -98,8 +104,21 @@ def _paired(name: str, a: list, b: list) -> tuple[list, list]:
     raise Unsupported(f"ckernel: {name} of operands with {len(a)} and {len(b)} elements")
 
 
+def _platform_branch(platforms) -> int:
+    """The branch `platform_index` picks on the CPU (an entry naming it, else the default)."""
+    for i, names in enumerate(platforms):
+        if names is not None and "cpu" in names:
+            return i
+    return next(i for i, names in enumerate(platforms) if names is None)
+
+
 class _Printer:
-    """Prints one jaxpr as C++ statements on vectors of W lanes."""
+    """Prints one jaxpr as C++ statements on vectors of W lanes.
+
+    A value is one of: a list of the C names of its elements (row-major), a
+    kernel input ("input", i, rows) not loaded yet, or a numpy array when it is
+    known while printing (literals, closed-over constants, iota, and anything
+    computed from those alone: folded here, by the primitive itself)."""
 
     def __init__(self):
         self.lines: list[str] = []
@@ -111,41 +130,62 @@ class _Printer:
         self.lines.append(f"  const auto {name} = {expr};")
         return name
 
+    def names(self, x) -> list:
+        """The C names of a value's elements, loading or writing out constants."""
+        if isinstance(x, tuple):
+            return [self.fresh(f"vload(in{x[1]} + {k} * lanes + j)") for k in range(x[2])]
+        if isinstance(x, np.ndarray):
+            if x.dtype == np.bool_:
+                return [f"vmask({'true' if v else 'false'})" for v in x.ravel()]
+            return [_literal(v) for v in x.ravel()]
+        return x
+
     def eqn(self, eqn, ins: list) -> list:
         name = eqn.primitive.name
         p = eqn.params
         if name in _INLINE:  # a nested jaxpr (jit, custom derivative): printed in place
             inner = p.get("jaxpr") or p.get("call_jaxpr") or p.get("fun_jaxpr")
-            jx, consts = (inner.jaxpr, inner.consts) if hasattr(inner, "consts") else (inner, ())
-            return self.closed(jx, dict(zip(jx.constvars, map(_constant, consts))), ins)
-        if name == "slice":
-            shape = eqn.invars[0].aval.shape
-            index = tuple(slice(a, b, c) for a, b, c in zip(
-                p["start_indices"], p["limit_indices"], p["strides"] or (1,) * len(shape)))
-            picked = np.arange(int(np.prod(shape))).reshape(shape)[index].ravel()
-            if isinstance(ins[0], tuple):  # rows of a kernel input (rows, 1): loaded here
-                i = ins[0][1]
-                return [[self.fresh(f"vload(in{i} + {int(k)} * lanes + j)") for k in picked]]
-            return [[ins[0][int(k)] for k in picked]]
-        # Any other use of a whole kernel input loads all its rows.
-        ins = [[self.fresh(f"vload(in{x[1]} + {k} * lanes + j)") for k in range(x[2])]
-               if isinstance(x, tuple) else x for x in ins]
-        if name in _BINARY or name in _COMPARE or name in ("max", "min"):
+            return self.closed(inner, ins)
+        if name == "platform_index":
+            return [np.asarray(_platform_branch(p["platforms"]), np.int32)]
+        if name == "cond":
+            return self.cond(p["branches"], ins[0], ins[1:])
+        if all(isinstance(x, np.ndarray) for x in ins):  # known now: fold
+            with jax.ensure_compile_time_eval():  # eagerly, also inside an outer trace
+                out = eqn.primitive.bind(*ins, **p)
+            return [np.asarray(o) for o in (out if eqn.primitive.multiple_results else [out])]
+        if name == "slice" and isinstance(ins[0], tuple):  # rows of a kernel input: loaded here
+            i = ins[0][1]
+            picked = self.moved(eqn, [])
+            return [[self.fresh(f"vload(in{i} + {int(k)} * lanes + j)") for k in picked]]
+        if name in _STRUCTURAL or name == "slice":
+            data = self.names(ins[0])
+            return [[data[int(k)] for k in self.moved(eqn, ins[1:])]]
+        if name == "pad":  # the padding value at index -1
+            data = self.names(ins[0]) + self.names(ins[1])
+            return [[data[int(k)] for k in self.moved(eqn, [np.asarray(-1, np.int32)])]]
+        ins = [self.names(x) for x in ins]
+        if name in _BINARY or name in _COMPARE or name in _LOGICAL or name in ("max", "min"):
             a, b = _paired(name, *ins)
-            if name in _BINARY:
-                return [[self.fresh(f"{x} {_BINARY[name]} {y}") for x, y in zip(a, b)]]
-            if name in _COMPARE:  # a lane mask (0 or -1 per lane)
-                return [[self.fresh(f"{x} {_COMPARE[name]} {y}") for x, y in zip(a, b)]]
+            op = {**_BINARY, **_COMPARE, **_LOGICAL}.get(name)
+            if op is not None:  # comparisons give lane masks (0 or -1 per lane)
+                return [[self.fresh(f"{x} {op} {y}") for x, y in zip(a, b)]]
             op = ">" if name == "max" else "<"  # (unlike XLA's, not NaN-propagating)
             return [[self.fresh(f"({x} {op} {y}) ? {x} : {y}") for x, y in zip(a, b)]]
+        if name == "not":
+            return [[self.fresh(f"~{x}") for x in ins[0]]]
         if name == "select_n":
             pred, *cases = ins
             if len(cases) != 2:
                 raise Unsupported("ckernel: select_n with more than two cases")
             f, t = cases
-            return [[self.fresh(f"({c}) ? {y} : {x}") for c, x, y in zip(pred, f, t)]]
+            return [[self.fresh(f"({c}) ? {y} : {x}") for c, x, y in zip(*_align(pred, f, t))]]
         if name in _UNARY:
             return [[self.fresh(_UNARY[name].format(x)) for x in ins[0]]]
+        if name in _REDUCE:
+            return [self.reduce(_REDUCE[name], eqn, ins[0])]
+        if name == "dot_general":
+            return [self.dot(eqn, *ins)]
         if name == "integer_pow":
             y = int(p["y"])
             if not 1 <= y <= 4:
@@ -159,18 +199,15 @@ class _Printer:
             return [out]
         if name == "convert_element_type":
             src, dst = eqn.invars[0].aval.dtype, np.dtype(p["new_dtype"])
-            if not np.issubdtype(dst, np.floating):
-                raise Unsupported(f"ckernel: a conversion to {dst}")
-            if src == np.bool_:  # a lane mask to 0.0 / 1.0
+            if src == np.bool_ and np.issubdtype(dst, np.floating):  # a lane mask to 0.0 / 1.0
                 return [[self.fresh(f"({m}) ? vconst(T(1)) : vconst(T(0))") for m in ins[0]]]
-            return [ins[0]]
-        if name in _IDENTITY:
-            size = int(np.prod(eqn.outvars[0].aval.shape))
-            if len(ins[0]) == size:
+            if src == np.bool_ and np.issubdtype(dst, np.integer):  # a mask as a branch index
                 return [ins[0]]
-            if len(ins[0]) == 1:  # a scalar broadcast
-                return [ins[0] * size]
-            raise Unsupported(f"ckernel: {name} that repeats more than one value")
+            if np.issubdtype(src, np.floating) and np.issubdtype(dst, np.floating):
+                return [ins[0]]
+            raise Unsupported(f"ckernel: a conversion from {src} to {dst}")
+        if name in _IDENTITY:
+            return [ins[0]]
         if name in ("concatenate", "stack"):
             if p.get("dimension", p.get("axis", 0)) != 0 and any(len(x) > 1 for x in ins):
                 raise Unsupported(f"ckernel: {name} along an inner axis")
@@ -178,15 +215,78 @@ class _Printer:
         raise Unsupported(f"ckernel: the primitive {name!r} is not supported (write the "
                           "function with unrolled scalar arithmetic)")
 
-    def closed(self, jx, consts: dict, args: list) -> list:
-        """Prints jaxpr jx on args (per invar: a kernel input ("input", i, rows) or
-        the C names of its elements, row-major); returns its outputs' names."""
-        env = dict(consts)
-        for var, a in zip(jx.invars, args):
-            env[var] = a
+    @staticmethod
+    def moved(eqn, others: list) -> np.ndarray:
+        """Which element of operand 0 each output element is (for pad, -1 is the
+        padding value), found by applying the primitive to operand 0's element
+        indices; `others`, its other operands, must be known (constants)."""
+        shape = eqn.invars[0].aval.shape
+        args = [np.arange(int(np.prod(shape)), dtype=np.int32).reshape(shape), *others]
+        if any(not isinstance(a, np.ndarray) for a in args):
+            raise Unsupported(f"ckernel: {eqn.primitive.name} with computed indices")
+        params = dict(eqn.params)
+        if "fill_value" in params and params["fill_value"] is not None:
+            params["fill_value"] = -1
+        with jax.ensure_compile_time_eval():
+            return np.asarray(eqn.primitive.bind(*args, **params)).ravel()
+
+    def reduce(self, op: str, eqn, x: list) -> list:
+        """A reduction over eqn's axes, in index order."""
+        shape, axes = eqn.invars[0].aval.shape, tuple(eqn.params["axes"])
+        keep = [d for d in range(len(shape)) if d not in axes]
+        index = np.arange(len(x)).reshape(shape).transpose(keep + list(axes))
+        out = []
+        for row in index.reshape(int(np.prod([shape[d] for d in keep])), -1):
+            acc = x[row[0]]
+            for k in row[1:]:
+                acc = self.fresh(op.format(acc, x[k]))
+            out.append(acc)
+        return out
+
+    def dot(self, eqn, a: list, b: list) -> list:
+        """dot_general: out[batch, lhs free, rhs free] = sum over the contracted axes."""
+        (lc, rc), (lb, rb) = eqn.params["dimension_numbers"]
+        ls, rs = eqn.invars[0].aval.shape, eqn.invars[1].aval.shape
+        lf = [d for d in range(len(ls)) if d not in lc and d not in lb]
+        rf = [d for d in range(len(rs)) if d not in rc and d not in rb]
+        size = lambda s, dims: int(np.prod([s[d] for d in dims]))  # noqa: E731
+        nb, nc = size(ls, lb), size(ls, lc)
+        L = np.arange(len(a)).reshape(ls).transpose([*lb, *lf, *lc]).reshape(nb, -1, nc)
+        R = np.arange(len(b)).reshape(rs).transpose([*rb, *rc, *rf]).reshape(nb, nc, -1)
+        out = []
+        for bi in range(nb):
+            for i in range(L.shape[1]):
+                for k in range(R.shape[2]):
+                    acc = None
+                    for c in range(nc):
+                        t = self.fresh(f"{a[L[bi, i, c]]} * {b[R[bi, c, k]]}")
+                        acc = t if acc is None else self.fresh(f"{acc} + {t}")
+                    out.append(acc if acc is not None else _literal(0.0))
+        return out
+
+    def cond(self, branches, index, operands: list) -> list:
+        """lax.cond / switch: a known index prints its branch; a lane mask (a bool
+        converted to the index) prints both branches and selects per lane."""
+        if isinstance(index, np.ndarray):
+            k = int(np.clip(index, 0, len(branches) - 1))
+            return self.closed(branches[k], operands)
+        if len(branches) != 2 or len(index) != 1:
+            raise Unsupported("ckernel: a computed cond index other than a bool")
+        false, true = (self.closed(b, operands) for b in branches)
+        return [[self.fresh(f"({index[0]}) ? {y} : {x}")
+                 for x, y in zip(*_align(self.names(f), self.names(t)))]
+                for f, t in zip(false, true)]
+
+    def closed(self, jx, args: list) -> list:
+        """Prints a (closed) jaxpr on args (per invar, a value as above); returns its
+        outputs' values."""
+        consts = jx.consts if hasattr(jx, "consts") else ()
+        jx = jx.jaxpr if hasattr(jx, "consts") else jx
+        env = {v: np.asarray(c) for v, c in zip(jx.constvars, consts)}
+        env.update(zip(jx.invars, args))
 
         def read(atom):
-            return _constant(atom.val) if hasattr(atom, "val") else env[atom]  # a Literal
+            return np.asarray(atom.val) if hasattr(atom, "val") else env[atom]  # a Literal
 
         for eqn in jx.eqns:
             outs = self.eqn(eqn, [read(a) for a in eqn.invars])
@@ -195,9 +295,19 @@ class _Printer:
         return [read(v) for v in jx.outvars]
 
 
-def source(fn, in_rows: tuple, dtype) -> tuple[str, int]:
+def _align(*lists) -> list:
+    """Element lists of equal length, a one-element list repeated."""
+    n = max(len(x) for x in lists)
+    if any(len(x) not in (1, n) for x in lists):
+        raise Unsupported("ckernel: operands of different sizes")
+    return [x * n if len(x) == 1 else x for x in lists]
+
+
+def source(fn, in_rows: tuple, dtype, width: int = None) -> tuple[str, int]:
     """(C++ source, output rows) of the kernel of fn(*inputs) -> (out_rows, 1), each
-    input an (in_rows[i], 1) array of dtype: one variant's scalars."""
+    input an (in_rows[i], 1) array of dtype: one variant's scalars. `width`: variants
+    per vector operation (default W; 1 for one robot, `native`)."""
+    width = W if width is None else int(width)
     dtype = np.dtype(dtype)
     if dtype not in _CTYPE:
         raise ValueError(f"ckernel: dtype {dtype} (expected float32 or float64)")
@@ -206,8 +316,8 @@ def source(fn, in_rows: tuple, dtype) -> tuple[str, int]:
     if out_aval.ndim != 2 or out_aval.shape[1] != 1:
         raise ValueError(f"ckernel: fn must return an (out_rows, 1) array; got {out_aval.shape}")
     pr = _Printer()
-    consts = dict(zip(closed.jaxpr.constvars, map(_constant, closed.consts)))
-    (out,) = pr.closed(closed.jaxpr, consts, [("input", i, r) for i, r in enumerate(in_rows)])
+    (out,) = pr.closed(closed, [("input", i, r) for i, r in enumerate(in_rows)])
+    out = pr.names(out)
     out_rows = out_aval.shape[0]
     if len(out) != out_rows:
         raise Unsupported("ckernel: the output is not one value per row")
@@ -217,27 +327,32 @@ def source(fn, in_rows: tuple, dtype) -> tuple[str, int]:
     args = ", ".join(f"{buf} in{i}_" for i in range(len(in_rows)))
     binds = "".join(f".Arg<{buf}>()" for _ in in_rows)
     ptrs = "\n".join(f"  const T* in{i} = in{i}_.typed_data();" for i in range(len(in_rows)))
-    text = (_PRELUDE.format(T=_CTYPE[dtype], W=W)
-            + "\nnamespace ffi = xla::ffi;\n\n"
-            + "static inline void one(const T* " + ", const T* ".join(
-                f"in{i}" for i in range(len(in_rows)))
-            + ", T* out, int64_t lanes, int64_t j) {\n" + body + "\n" + stores + "\n}\n\n"
+    ins = ", ".join(f"const T* in{i}" for i in range(len(in_rows)))
+    text = (_PRELUDE.format(T=_CTYPE[dtype], W=width)
+            + f"\nstatic inline void one({ins}, T* out, int64_t lanes, int64_t j) {{\n"
+            + body + "\n" + stores + "\n}\n\n"
+            # A direct call (ctypes: `Native`; or C++ compiled with -DJAXMPC_NO_FFI, which
+            # needs no XLA headers), lanes a multiple of width.
+            + "extern \"C\" void jaxmpc_run(const T* const* ins, T* out, int64_t lanes) {\n"
+            + f"  for (int64_t j = 0; j < lanes; j += {width}) one("
+            + ", ".join(f"ins[{i}]" for i in range(len(in_rows))) + ", out, lanes, j);\n}\n\n"
+            + "#ifndef JAXMPC_NO_FFI\n#include \"xla/ffi/api/ffi.h\"\nnamespace ffi = xla::ffi;\n\n"
             + f"static ffi::Error impl({args}, ffi::Result<{buf}> out_) {{\n"
             + ptrs + "\n  T* out = out_->typed_data();\n"
             + "  const auto dims = out_->dimensions();\n"
             + "  const int64_t lanes = dims.back();\n"
-            + f"  if (lanes % {W} != 0) return ffi::Error::InvalidArgument(\"lanes % W\");\n"
+            + f"  if (lanes % {width} != 0) return ffi::Error::InvalidArgument(\"lanes % W\");\n"
             # Leading dimensions (an outer vmap, `vmap_method="broadcast_all"`): one
             # (rows, lanes) problem after another.
             + "  int64_t outer = 1;\n"
             + "  for (size_t d = 0; d + 2 < dims.size(); ++d) outer *= dims[d];\n"
             + "  for (int64_t b = 0; b < outer; ++b)\n"
-            + f"    for (int64_t j = 0; j < lanes; j += {W}) one("
+            + f"    for (int64_t j = 0; j < lanes; j += {width}) one("
             + ", ".join(f"in{i} + b * {r} * lanes" for i, r in enumerate(in_rows))
             + f", out + b * {out_rows} * lanes, lanes, j);\n"
             + "  return ffi::Error::Success();\n}\n\n"
             + "XLA_FFI_DEFINE_HANDLER_SYMBOL(handler, impl, ffi::Ffi::Bind()" + binds
-            + f".Ret<{buf}>());\n")
+            + f".Ret<{buf}>());\n#endif  // JAXMPC_NO_FFI\n")
     return text, out_rows
 
 
@@ -283,29 +398,37 @@ _LOCK = threading.Lock()
 _TARGETS: dict[str, str] = {}  # source hash -> registered FFI target name
 
 
+def library(text: str) -> tuple[str, Path]:
+    """(digest, path) of the compiled library of `text`: built with the system's C++
+    compiler unless the cache holds it."""
+    digest = hashlib.sha256((text + repr(FLAGS) + _host()).encode()).hexdigest()[:20]
+    folder = _folder()
+    lib = folder / f"{digest}.so"
+    if lib.exists():
+        return digest, lib
+    cxx = compiler()
+    if cxx is None:
+        raise RuntimeError("ckernel: no C++ compiler found (set CXX, or install g++)")
+    folder.mkdir(parents=True, exist_ok=True)
+    src = folder / f"{digest}.{os.getpid()}.cc"
+    src.write_text(text)
+    tmp = folder / f"{digest}.{os.getpid()}.so"
+    cmd = [cxx, *FLAGS, "-I", jax.ffi.include_dir(), str(src), "-o", str(tmp)]
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode != 0:
+        raise RuntimeError(f"ckernel: {' '.join(cmd)} failed:\n{res.stderr[-4000:]}")
+    tmp.replace(lib)  # atomic: another process sees the whole library or none
+    src.unlink(missing_ok=True)
+    return digest, lib
+
+
 def build(text: str) -> str:
     """Compiles (or finds in the cache) the library of `text`, registers its handler
     with XLA's FFI on the CPU, and returns the target's name."""
-    digest = hashlib.sha256((text + repr(FLAGS) + _host()).encode()).hexdigest()[:20]
     with _LOCK:
+        digest, lib = library(text)
         if digest in _TARGETS:
             return _TARGETS[digest]
-        cxx = compiler()
-        if cxx is None:
-            raise RuntimeError("ckernel: no C++ compiler found (set CXX, or install g++)")
-        folder = _folder()
-        folder.mkdir(parents=True, exist_ok=True)
-        lib = folder / f"{digest}.so"
-        if not lib.exists():
-            src = folder / f"{digest}.{os.getpid()}.cc"
-            src.write_text(text)
-            tmp = folder / f"{digest}.{os.getpid()}.so"
-            cmd = [cxx, *FLAGS, "-I", jax.ffi.include_dir(), str(src), "-o", str(tmp)]
-            res = subprocess.run(cmd, capture_output=True, text=True)
-            if res.returncode != 0:
-                raise RuntimeError(f"ckernel: {' '.join(cmd)} failed:\n{res.stderr[-4000:]}")
-            tmp.replace(lib)  # atomic: another process sees the whole library or none
-            src.unlink(missing_ok=True)
         return _register(digest, lib)
 
 
@@ -367,5 +490,38 @@ def kernel(fn, in_rows: tuple, dtype):
     return call
 
 
-__all__ = ["DisabledChecks", "FLAGS", "TARGET_PREFIX", "Unsupported", "W", "available", "build",
-           "compiler", "kernel", "load_targets", "source"]
+class Native:
+    """A kernel called directly through ctypes, with no JAX dispatch: for one robot
+    in a real-time loop (`jaxmpc.realtime.native_position_step`).
+
+    `call(*inputs)` takes arrays of in_rows[i] values (anything numpy converts) and
+    returns a new (out_rows,) numpy array of dtype. The inputs are copied into
+    buffers the kernel reads, so the caller's arrays are never aliased. `source` is
+    the C++ text: compiled with -DJAXMPC_NO_FFI it needs no XLA headers, and a C or
+    C++ program calls `jaxmpc_run(inputs, out, 1)` (inputs: an array of pointers)."""
+
+    def __init__(self, fn, in_rows: tuple, dtype):
+        self.dtype = np.dtype(dtype)
+        self.source, self.out_rows = source(fn, tuple(int(r) for r in in_rows), self.dtype,
+                                            width=1)
+        with _LOCK:
+            _, lib = library(self.source)
+        self._run = ctypes.CDLL(str(lib)).jaxmpc_run
+        self._run.argtypes = (ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int64)
+        self._run.restype = None
+        self._ins = [np.zeros(int(r), self.dtype) for r in in_rows]
+        self._ptrs = (ctypes.c_void_p * len(in_rows))(*[b.ctypes.data for b in self._ins])
+        self._ptrs_address = ctypes.addressof(self._ptrs)
+
+    def __call__(self, *inputs) -> np.ndarray:
+        if len(inputs) != len(self._ins):
+            raise TypeError(f"ckernel.Native: {len(self._ins)} inputs, got {len(inputs)}")
+        for buf, x in zip(self._ins, inputs):
+            buf[...] = x  # raises on a wrong size
+        out = np.empty(self.out_rows, self.dtype)
+        self._run(self._ptrs_address, out.ctypes.data, 1)
+        return out
+
+
+__all__ = ["DisabledChecks", "FLAGS", "Native", "TARGET_PREFIX", "Unsupported", "W", "available",
+           "build", "compiler", "kernel", "library", "load_targets", "source"]
