@@ -1,4 +1,4 @@
-"""A deployable controller step: AOT-compiled, called without jit dispatch.
+"""A deployable controller step: generated C++ through ctypes, or AOT-compiled XLA.
 
 For a real robot at 500 Hz, the control step must run in well under 2 ms,
 every time. `jax.jit(f)(x)` pays for a cache lookup, pytree handling and
@@ -6,7 +6,9 @@ argument checks on every call (about 8 us on one core, more for many
 arguments). `compiled_position_step` compiles the whole position-MPC step
 once, ahead of time (`jax.jit(f).lower(args).compile()`), with its state in
 ONE flat float array, so each call is one call of the compiled executable
-with two arrays in and two out.
+with two arrays in and two out. `native_position_step` goes further: the same
+step printed as C++ (`jaxmpc.core.ckernel`) and called through ctypes, no JAX
+on the call path (7.8 us against the AOT step's 42.8 us on a slow VM here).
 
 One call does (paper eq. (30), paper-notes 6a and 9):
   encoder angles theta (6,) [rad] -> backward-difference rate (T_s)
@@ -18,9 +20,9 @@ One call does (paper eq. (30), paper-notes 6a and 9):
 Example (the loop a 500 Hz driver runs):
     >>> from jaxmpc import cable_robot, realtime
     >>> p = cable_robot.default_params()
-    >>> step, state = realtime.compiled_position_step(p, Hp=14, start=[0.0, 0.0, 0.4])
+    >>> step, state = realtime.native_position_step(p, Hp=14, start=[0.0, 0.0, 0.4])
     >>> # every 2 ms: theta from the encoders, r = theta_ref(t_{k+1}), dr = r - theta_ref(t_k)
-    >>> u, state = step(state, jnp.concatenate([theta, r, dr]))   # u (6,) [A]
+    >>> u, state = step(state, np.concatenate([theta, r, dr]))   # u (6,) [A]
 """
 
 from __future__ import annotations

@@ -10,10 +10,17 @@ values are all scalars, prints the jaxpr as straight-line C++ on GCC vector type
 with the system's C++ compiler, and calls it through XLA's FFI as a custom call.
 
 So the arithmetic is `fn`'s own, in the same order: no second implementation to
-drift. Only the operations listed in `_BINARY` / `_UNARY` (and the structural
-ones below) are supported; anything else raises, naming the primitive. The
-compiler is told not to contract `a * b + c` into FMAs and not to reassociate
-(no -ffast-math), so results agree with XLA's to round-off (tested in float64).
+drift. Printed: elementwise arithmetic, comparisons and selects (`_BINARY`,
+`_COMPARE`, `_UNARY`, ...), `dot_general` and reductions in index order, the
+operations that only move elements (applied to the operand's element indices),
+`cond`, and anything known while printing (folded); anything else raises, naming
+the primitive. The compiler is told not to contract `a * b + c` into FMAs and not
+to reassociate (no -ffast-math), so results agree with XLA's to round-off (tested
+in float64).
+
+Two ways in: `kernel` (an XLA FFI custom call on batches, `W` lanes) and `Native`
+(one variant through ctypes, no JAX on the call path: the real-time step,
+`jaxmpc.realtime.native_position_step`).
 
 Layout: batch-last. Each input is a (rows, lanes) array, lanes a multiple of
 `W`; the output is (out_rows, lanes). Built libraries are cached by the hash of
