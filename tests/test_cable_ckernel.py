@@ -136,5 +136,7 @@ def test_native_call_equals_the_batched_kernel():
     native = ckernel.Native(_small_linear_algebra, (12,), np.float64)
     for j in range(a.shape[1]):
         np.testing.assert_array_equal(native(a[:, j]), batched[:, j])
-    with pytest.raises(ValueError):
-        native(a[:5, 0])  # the wrong size
+    with pytest.raises(ValueError, match=r"input 0 has shape \(5,\); expected \(12,\)"):
+        native(a[:5, 0])
+    with pytest.raises(ValueError, match="input 0 has shape"):
+        native(1.0)  # never broadcast

@@ -523,8 +523,11 @@ class Native:
     def __call__(self, *inputs) -> np.ndarray:
         if len(inputs) != len(self._ins):
             raise TypeError(f"ckernel.Native: {len(self._ins)} inputs, got {len(inputs)}")
-        for buf, x in zip(self._ins, inputs):
-            buf[...] = x  # raises on a wrong size
+        for i, (buf, x) in enumerate(zip(self._ins, inputs)):
+            if np.shape(x) != buf.shape:
+                raise ValueError(f"ckernel.Native: input {i} has shape {np.shape(x)}; "
+                                 f"expected {buf.shape}")
+            buf[...] = x
         out = np.empty(self.out_rows, self.dtype)
         self._run(self._ptrs_address, out.ctypes.data, 1)
         return out
