@@ -55,9 +55,11 @@ SPECS = {
 }
 
 
-def shipped_point(s: dict, problem: S.Problem) -> tuple[dict, dict, Path]:
-    """(params as `search` names them, static group, path) of the spec's installed file."""
-    path = ROOT / "sweeps" / s["spec"]["tune"]["install"]
+def shipped_point(s: dict, problem: S.Problem, path: Path | None = None
+                  ) -> tuple[dict, dict, Path]:
+    """(params as `search` names them, static group, path) of the spec's installed file,
+    or of the gains file at `path`."""
+    path = ROOT / "sweeps" / s["spec"]["tune"]["install"] if path is None else Path(path)
     gains = read_gains(path, problem.cfg.n_joints, ignore_unknown=True)
     params, group = search_run.candidate_from_gains(problem.cfg, gains)
     return params, group, path

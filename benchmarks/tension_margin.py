@@ -8,6 +8,8 @@ Usage: python benchmarks/tension_margin.py   (about 15 minutes on 2 CPU cores)
            # 0.01 count, 4 draws a payload: the noise-averaged criterion's variants
        python benchmarks/tension_margin.py --noise 7.67e-6 --seeds 8 --seed 1 --dtypes float64
            # 8 draws the search never saw (variant seed 1)
+       python benchmarks/tension_margin.py --files PID.toml MPC.toml ...
+           # other gains files (a search's tuned.toml) in place of the shipped pair
 """
 import argparse
 import sys
@@ -59,13 +61,15 @@ def main(argv=None) -> None:
                     help="variant seed of the noisy draws (default: the spec's own)")
     ap.add_argument("--dtypes", nargs="+", default=["float64", "float32"],
                     choices=["float64", "float32"])
+    ap.add_argument("--files", nargs=2, metavar=("PID", "MPC"), default=(None, None),
+                    help="gains files checked in place of the shipped pair")
     args = ap.parse_args(argv)
     if not args.noise > 0 or args.seeds < 1:
         ap.error(f"--noise must be > 0 rad (got {args.noise}) and --seeds >= 1 (got {args.seeds})")
-    for spec_path in SPECS:
+    for spec_path, gains_path in zip(SPECS, args.files):
         s = search_run.load_search_spec(spec_path)
         problem0, _ = search_run.build_problem(s)
-        params, group, path = shipped_point(s, problem0)
+        params, group, path = shipped_point(s, problem0, gains_path)
         for dtype in args.dtypes:
             for noise in (0.0, args.noise):
                 t = time.time()
@@ -74,7 +78,9 @@ def main(argv=None) -> None:
                 mt = np.asarray(ch.min_tension)
                 print(f"{path.name} {dtype} noise {noise:g}: min tension per variant "
                       f"{np.array2string(mt, precision=3)} N (min {mt.min():.3f}); objective "
-                      f"{ch.objective:.6g}; feasible {ch.feasible}  [{time.time() - t:.0f} s]",
+                      f"{ch.objective:.6g}; feasible {ch.feasible}; below the floor "
+                      f"{int(np.sum(mt < prob.constraints.tension_floor))}, pushing "
+                      f"{int(np.sum(mt < 0))} of {mt.size}  [{time.time() - t:.0f} s]",
                       flush=True)
 
 
