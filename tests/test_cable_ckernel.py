@@ -104,14 +104,19 @@ def test_kernel_under_an_outer_vmap():
 def _small_linear_algebra(a):
     """A function of one variant's (12, 1) scalars using what the control step uses:
     matrix products, reductions, jnp.diagonal (a gather behind a platform switch), iota
-    (jnp.eye), a transpose, a pad, sin and cos, and a cond on a computed bool."""
+    (jnp.eye), a transpose, a pad, a split, unpacking (slices, or `unstack` on newer
+    jax), a concatenation along an inner axis, sin and cos, and a cond on a computed
+    bool."""
     x = a[:, 0]
     A, v = x[:9].reshape(3, 3), x[9:12]
     y = A @ v
+    v0, v1, v2 = v
+    head, tail = jnp.split(v, [1])
     branch = jax.lax.cond(jnp.any(v > 1.0), lambda: y * 2.0, lambda: y - 1.0)
     return jnp.concatenate([
         y, A.T @ y, jnp.diagonal(A), jnp.sum(A, axis=0) + jnp.max(A, axis=1) - jnp.min(v),
         jnp.eye(3) @ v, jnp.pad(v, (1, 1), constant_values=2.0), jnp.sin(v) * jnp.cos(v),
+        jnp.stack([v2 * v0, v1]), tail - head, jnp.concatenate([A, A[:, :1]], axis=1).ravel(),
         branch])[:, None]
 
 

@@ -62,10 +62,12 @@ _REDUCE = {"reduce_sum": "{} + {}", "reduce_max": "({0} > {1}) ? {0} : {1}",
            "reduce_min": "({0} < {1}) ? {0} : {1}", "reduce_or": "{} | {}",
            "reduce_and": "{} & {}"}
 _IDENTITY = ("copy", "copy_p", "stop_gradient")
-# Operations that only move elements: printed by applying the primitive to the
-# operand's element indices (its other operands must be constants).
-_STRUCTURAL = ("squeeze", "broadcast_in_dim", "reshape", "transpose", "rev", "gather",
-               "dynamic_slice", "expand_dims")
+# Operations that only move elements, with how many leading operands are data (None:
+# all): printed by applying the primitive to the data's element indices (any other
+# operand, such as gather's indices, must be known while printing).
+_STRUCTURAL = {"squeeze": 1, "broadcast_in_dim": 1, "reshape": 1, "transpose": 1, "rev": 1,
+               "gather": 1, "dynamic_slice": 1, "expand_dims": 1, "slice": 1, "unstack": 1,
+               "split": 1, "pad": 2, "concatenate": None, "stack": None}
 _INLINE = ("pjit", "closed_call", "custom_jvp_call", "custom_vjp_call", "jit")
 
 _CTYPE = {np.dtype(np.float32): "float", np.dtype(np.float64): "double"}
@@ -163,14 +165,12 @@ class _Printer:
             return [np.asarray(o) for o in (out if eqn.primitive.multiple_results else [out])]
         if name == "slice" and isinstance(ins[0], tuple):  # rows of a kernel input: loaded here
             i = ins[0][1]
-            picked = self.moved(eqn, [])
+            (picked,) = self.moved(eqn, 1, [])
             return [[self.fresh(f"vload(in{i} + {int(k)} * lanes + j)") for k in picked]]
-        if name in _STRUCTURAL or name == "slice":
-            data = self.names(ins[0])
-            return [[data[int(k)] for k in self.moved(eqn, ins[1:])]]
-        if name == "pad":  # the padding value at index -1
-            data = self.names(ins[0]) + self.names(ins[1])
-            return [[data[int(k)] for k in self.moved(eqn, [np.asarray(-1, np.int32)])]]
+        if name in _STRUCTURAL:
+            k = _STRUCTURAL[name] or len(ins)
+            data = [x for d in ins[:k] for x in self.names(d)]
+            return [[data[int(i)] for i in out] for out in self.moved(eqn, k, ins[k:])]
         ins = [self.names(x) for x in ins]
         if name in _BINARY or name in _COMPARE or name in _LOGICAL or name in ("max", "min"):
             a, b = _paired(name, *ins)
@@ -215,27 +215,30 @@ class _Printer:
             raise Unsupported(f"ckernel: a conversion from {src} to {dst}")
         if name in _IDENTITY:
             return [ins[0]]
-        if name in ("concatenate", "stack"):
-            if p.get("dimension", p.get("axis", 0)) != 0 and any(len(x) > 1 for x in ins):
-                raise Unsupported(f"ckernel: {name} along an inner axis")
-            return [[x for part in ins for x in part]]  # row-major: the parts in order
         raise Unsupported(f"ckernel: the primitive {name!r} is not supported (write the "
                           "function with unrolled scalar arithmetic)")
 
     @staticmethod
-    def moved(eqn, others: list) -> np.ndarray:
-        """Which element of operand 0 each output element is (for pad, -1 is the
-        padding value), found by applying the primitive to operand 0's element
-        indices; `others`, its other operands, must be known (constants)."""
-        shape = eqn.invars[0].aval.shape
-        args = [np.arange(int(np.prod(shape)), dtype=np.int32).reshape(shape), *others]
-        if any(not isinstance(a, np.ndarray) for a in args):
+    def moved(eqn, n_data: int, others: list) -> list:
+        """Per output, which element of the data operands (numbered on, in operand
+        order) each of its elements is, found by applying the primitive to the data's
+        element indices; `others`, its remaining operands, must be known."""
+        index, start = [], 0
+        for v in eqn.invars[:n_data]:
+            size = int(np.prod(v.aval.shape))
+            index.append(np.arange(start, start + size, dtype=np.int32).reshape(v.aval.shape))
+            start += size
+        if any(not isinstance(a, np.ndarray) for a in others):
             raise Unsupported(f"ckernel: {eqn.primitive.name} with computed indices")
         params = dict(eqn.params)
-        if "fill_value" in params and params["fill_value"] is not None:
-            params["fill_value"] = -1
+        if "fill_value" in params:
+            params["fill_value"] = -1  # a gather out of bounds: refused below
         with jax.ensure_compile_time_eval():
-            return np.asarray(eqn.primitive.bind(*args, **params)).ravel()
+            out = eqn.primitive.bind(*index, *others, **params)
+        out = [np.asarray(o).ravel() for o in (out if eqn.primitive.multiple_results else [out])]
+        if any(np.any(o < 0) for o in out):
+            raise Unsupported(f"ckernel: {eqn.primitive.name} reads outside its operand")
+        return out
 
     def reduce(self, op: str, eqn, x: list) -> list:
         """A reduction over eqn's axes, in index order."""
