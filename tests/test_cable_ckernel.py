@@ -80,6 +80,9 @@ def test_generator_prints_a_function_exactly_and_names_what_it_cannot():
     np.testing.assert_array_equal(np.asarray(out), np.asarray(ref))
     with pytest.raises(ckernel.Unsupported, match="'tanh'"):
         ckernel.source(lambda a: jnp.tanh(a), (1,), np.float64)
+    with pytest.raises(ckernel.Unsupported, match="mul on computed"):  # integer arithmetic
+        ckernel.source(lambda a: ((a > 0).astype(jnp.int32) * 2).astype(a.dtype), (1,),
+                       np.float64)
     with pytest.raises(ValueError, match="dtype"):
         ckernel.source(lambda a: a, (1,), np.int32)
 

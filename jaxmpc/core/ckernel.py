@@ -172,6 +172,12 @@ class _Printer:
             data = [x for d in ins[:k] for x in self.names(d)]
             return [[data[int(i)] for i in out] for out in self.moved(eqn, k, ins[k:])]
         ins = [self.names(x) for x in ins]
+        kinds = {np.dtype(v.aval.dtype).kind for v in eqn.invars}
+        if kinds - {"f"} and name not in (*_COMPARE, *_LOGICAL, "not", "reduce_or", "reduce_and",
+                                         "select_n", "convert_element_type"):
+            # Computed integers exist only as lane masks (a bool as a branch index):
+            # arithmetic on them would print mask arithmetic.
+            raise Unsupported(f"ckernel: {name} on computed {sorted(kinds)} values")
         if name in _BINARY or name in _COMPARE or name in _LOGICAL or name in ("max", "min"):
             a, b = _paired(name, *ins)
             op = {**_BINARY, **_COMPARE, **_LOGICAL}.get(name)
@@ -210,7 +216,7 @@ class _Printer:
                 return [[self.fresh(f"({m}) ? vconst(T(1)) : vconst(T(0))") for m in ins[0]]]
             if src == np.bool_ and np.issubdtype(dst, np.integer):  # a mask as a branch index
                 return [ins[0]]
-            if np.issubdtype(src, np.floating) and np.issubdtype(dst, np.floating):
+            if src == dst:  # a weak type made strong: the kernel has one float type
                 return [ins[0]]
             raise Unsupported(f"ckernel: a conversion from {src} to {dst}")
         if name in _IDENTITY:
