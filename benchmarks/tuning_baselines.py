@@ -549,6 +549,13 @@ def main(argv=None):
                          "from this `jaxmpc tune` output folder, or the gains file it wrote, "
                          "of the same spec instead of searching again")
     args = ap.parse_args(argv)
+    # Names are checked before anything compiles (a typo used to surface after the
+    # tuner's re-check, minutes in).
+    for flag, given, known in (("--problems", args.problems, PROBLEMS),
+                               ("--methods", args.methods, METHODS)):
+        unknown = [n for n in given.split(",") if n not in known]
+        if unknown:
+            ap.error(f"{flag}: unknown {unknown}; expected some of {list(known)}")
     if args.tuner_result and not (args.full and "," not in args.problems and not args.local):
         ap.error("--tuner-result: needs --full and one problem, without --local (it is the "
                  "spec's own search at the spec's budget)")
