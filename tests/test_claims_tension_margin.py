@@ -123,3 +123,27 @@ def test_readme_shipped_files_on_32_unseen_draws_are_the_record():
             "stays above 0.18 N; the losses move by +1.9 % and −0.2 %")
     assert text in README
     assert tuple(f"{r:+.1f}" for r in _loss_change(rec)) == ("+1.9", "-0.2")
+
+
+NINTH = {c: RECORDS / "ninth_search" / f"tuned_{c}_robot_position.toml" for c in ("pid", "mpc")}
+
+
+def test_readme_ninth_search_numbers_are_its_files():
+    """'with every tuning draw held 0.15 N above the floor, and the plain floor required on
+    64 draws it never saw (both held: 0.185 N PID, 0.159 N MPC), PID 0.0037778 and MPC
+    0.0418697, the PID's edge 11.1x': the ninth search's gains files, each feasible under
+    the margin on its 8 tuning variants and above the plain floor on all 64 held out."""
+    meta = {c: tomllib.loads(p.read_text())["metadata"] for c, p in NINTH.items()}
+    for m in meta.values():
+        con = m["constraints"]
+        assert con["feasible"] and m["criterion"]["variants"] == 8
+        assert con["tension_margin"] == 0.15 and con["holdout_variants"] == 64
+        assert con["min_tension"] >= con["tuning_tension_floor"] == pytest.approx(0.25)
+        assert con["holdout_min_tension"] >= con["tension_floor"]
+        assert con["holdout_diverged_variants"] == 0 and con["edges"] == "none"
+    pid, mpc = meta["pid"]["criterion"]["loss"], meta["mpc"]["criterion"]["loss"]
+    held = tuple(f"{meta[c]['constraints']['holdout_min_tension']:.3f}" for c in ("pid", "mpc"))
+    assert (f"{pid:.5g}", f"{mpc:.6g}", f"{mpc / pid:.1f}") == ("0.0037778", "0.0418697", "11.1")
+    assert held == ("0.185", "0.159")
+    assert ("(both held: 0.185 N PID, 0.159 N MPC), PID 0.0037778 and MPC 0.0418697, the "
+            "PID's edge **11.1×**") in README
