@@ -239,7 +239,7 @@ def _interleaved(s, rounds: int = 40, per_round: int = 100):
         step, state = realtime.compiled_position_step(p, HP_POS, s["pos"], fk_iterations=it,
                                                       impl=impl)
         cands.append((f"realtime.compiled_position_step {impl} FK x{it}", step, (state, inputs)))
-    if ckernel.available():
+    if ckernel.compiler() is not None:
         step, state = realtime.native_position_step(p, HP_POS, s["pos"])
         cands.append(("realtime.native_position_step (C, FK x1)", step,
                       (state, np.asarray(inputs))))
@@ -402,7 +402,7 @@ def main():
         if isinstance(fn, tuple) and fn[0] == "native":
             # jaxmpc.realtime.native_position_step: the same step as generated C++,
             # called through ctypes (no JAX on the call path); compile_s includes g++.
-            if not ckernel.available():
+            if ckernel.compiler() is None:
                 table.append((name + " (no C++ compiler)", *(float("nan"),) * 3, paper))
                 continue
             t0 = time.perf_counter()

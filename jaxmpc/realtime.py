@@ -134,11 +134,12 @@ def native_position_step(p: cable_robot.CableRobotParams, Hp: float, start,
 
     The same arithmetic as the AOT step of impl "unrolled" (tested equal in float64),
     with `p` and `Hp` compiled in as constants: a new model or horizon builds a new
-    library (cached). Needs a C++ compiler (`ckernel.available`); the dtype is p's.
+    library (cached). Needs a C++17 compiler (`ckernel.compiler`), no XLA headers; the
+    dtype is p's.
     """
-    if not ckernel.available():
-        raise RuntimeError("native_position_step: needs a C++ compiler (g++ or $CXX) and "
-                           "XLA's FFI headers; use compiled_position_step")
+    if ckernel.compiler() is None:
+        raise RuntimeError("native_position_step: needs a C++ compiler (g++, or set $CXX); "
+                           "without one use compiled_position_step")
     fn = position_step_fn(p, float(Hp), Ts, fk_iterations, impl="unrolled")
 
     def one(state, inputs):  # (STATE_SIZE, 1), (3N, 1) -> (N + STATE_SIZE, 1)

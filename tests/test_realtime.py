@@ -33,7 +33,7 @@ def test_aot_step_drives_the_plant_like_rollout(x64, impl):
     ref = ro.joint_reference(cfg, sc.model, sc.reference)
     p = sc.plant
     if impl == "native":  # the "unrolled" step as generated C++, called through ctypes
-        if not ckernel.available():
+        if ckernel.compiler() is None:
             pytest.skip("no C++ compiler")
         step, state = realtime.native_position_step(p, 14.0, sc.reference.start)
     else:

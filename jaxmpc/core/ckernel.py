@@ -414,10 +414,12 @@ _LOCK = threading.Lock()
 _TARGETS: dict[str, str] = {}  # source hash -> registered FFI target name
 
 
-def library(text: str) -> tuple[str, Path]:
+def library(text: str, ffi: bool = True) -> tuple[str, Path]:
     """(digest, path) of the compiled library of `text`: built with the system's C++
-    compiler unless the cache holds it."""
-    digest = hashlib.sha256((text + repr(FLAGS) + _host()).encode()).hexdigest()[:20]
+    compiler unless the cache holds it. Without `ffi`, no XLA header is needed and the
+    library exports only `jaxmpc_run` (-DJAXMPC_NO_FFI)."""
+    flags = FLAGS if ffi else (*FLAGS, "-DJAXMPC_NO_FFI")
+    digest = hashlib.sha256((text + repr(flags) + _host()).encode()).hexdigest()[:20]
     folder = _folder()
     lib = folder / f"{digest}.so"
     if lib.exists():
@@ -429,7 +431,8 @@ def library(text: str) -> tuple[str, Path]:
     src = folder / f"{digest}.{os.getpid()}.cc"
     src.write_text(text)
     tmp = folder / f"{digest}.{os.getpid()}.so"
-    cmd = [cxx, *FLAGS, "-I", jax.ffi.include_dir(), str(src), "-o", str(tmp)]
+    include = ("-I", jax.ffi.include_dir()) if ffi else ()
+    cmd = [cxx, *flags, *include, str(src), "-o", str(tmp)]
     res = subprocess.run(cmd, capture_output=True, text=True)
     if res.returncode != 0:
         raise RuntimeError(f"ckernel: {' '.join(cmd)} failed:\n{res.stderr[-4000:]}")
@@ -521,7 +524,7 @@ class Native:
         self.source, self.out_rows = source(fn, tuple(int(r) for r in in_rows), self.dtype,
                                             width=1)
         with _LOCK:
-            _, lib = library(self.source)
+            _, lib = library(self.source, ffi=False)
         self._run = ctypes.CDLL(str(lib)).jaxmpc_run
         self._run.argtypes = (ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int64)
         self._run.restype = None
