@@ -12,6 +12,7 @@ objective is the one each file records)."""
 
 from __future__ import annotations
 
+import json
 import re
 import tomllib
 from pathlib import Path
@@ -147,3 +148,20 @@ def test_readme_ninth_search_numbers_are_its_files():
     assert held == ("0.185", "0.159")
     assert ("(both held: 0.185 N PID, 0.159 N MPC), PID 0.0037778 and MPC 0.0418697, the "
             "PID's edge **11.1×**") in README
+
+
+def test_readme_ninth_search_pid_is_beaten_by_the_recorded_baseline():
+    """'A CMA-ES baseline at the PID search's budget then found a better PID (0.0033874,
+    with a real derivative filter where the search had it off) ... with the baseline's PID
+    the edge is 12.4x': the baseline record, at no more evaluations than the search's,
+    feasible under the same constraints, against the search's file."""
+    (out,) = json.loads((RECORDS / "ninth_search" / "baselines_pid_cmaes.json").read_text())
+    rows = {r["method"].split(" ")[0]: r for r in out["rows"]}
+    tuner, cma = rows["tuner"], rows["cma-es"]
+    assert cma["evaluations"] <= tuner["evaluations"] and cma["feasible64"]
+    assert tuner["loss64"] == pytest.approx(
+        tomllib.loads(NINTH["pid"].read_text())["metadata"]["criterion"]["loss"], rel=1e-12)
+    assert cma["params"]["tau_f"] > 100 * max(tuner["params"]["tau_f"])  # the filter on / off
+    mpc = tomllib.loads(NINTH["mpc"].read_text())["metadata"]["criterion"]["loss"]
+    assert (f"{cma['loss64']:.5g}", f"{mpc / cma['loss64']:.1f}") == ("0.0033874", "12.4")
+    assert "found a better PID (0.0033874," in README and "the edge is 12.4×" in README
