@@ -102,15 +102,14 @@ def _literal(x) -> str:
     return f"vconst(T({v.hex()}))"
 
 
-def _paired(name: str, a: list, b: list) -> tuple[list, list]:
-    """The elements of a binary operation's operands, a scalar repeated against an array."""
-    if len(a) == len(b):
-        return a, b
-    if len(a) == 1:
-        return a * len(b), b
-    if len(b) == 1:
-        return a, b * len(a)
-    raise Unsupported(f"ckernel: {name} of operands with {len(a)} and {len(b)} elements")
+def _align(name: str, *lists) -> list:
+    """The element lists of an operation's operands at one length, a one-element list
+    (a scalar) repeated against the others; any other mismatch is refused."""
+    n = max(len(x) for x in lists)
+    if any(len(x) not in (1, n) for x in lists):
+        raise Unsupported(f"ckernel: {name} of operands with "
+                          f"{' and '.join(str(len(x)) for x in lists)} elements")
+    return [x * n if len(x) == 1 else x for x in lists]
 
 
 def _platform_branch(platforms) -> int:
@@ -179,7 +178,7 @@ class _Printer:
             # arithmetic on them would print mask arithmetic.
             raise Unsupported(f"ckernel: {name} on computed {sorted(kinds)} values")
         if name in _BINARY or name in _COMPARE or name in _LOGICAL or name in ("max", "min"):
-            a, b = _paired(name, *ins)
+            a, b = _align(name, *ins)
             op = {**_BINARY, **_COMPARE, **_LOGICAL}.get(name)
             if op is not None:  # comparisons give lane masks (0 or -1 per lane)
                 return [[self.fresh(f"{x} {op} {y}") for x, y in zip(a, b)]]
@@ -192,7 +191,8 @@ class _Printer:
             if len(cases) != 2:
                 raise Unsupported("ckernel: select_n with more than two cases")
             f, t = cases
-            return [[self.fresh(f"({c}) ? {y} : {x}") for c, x, y in zip(*_align(pred, f, t))]]
+            return [[self.fresh(f"({c}) ? {y} : {x}")
+                     for c, x, y in zip(*_align(name, pred, f, t))]]
         if name in _UNARY:
             return [[self.fresh(_UNARY[name].format(x)) for x in ins[0]]]
         if name in _REDUCE:
@@ -290,7 +290,7 @@ class _Printer:
             raise Unsupported("ckernel: a computed cond index other than a bool")
         false, true = (self.closed(b, operands) for b in branches)
         return [[self.fresh(f"({index[0]}) ? {y} : {x}")
-                 for x, y in zip(*_align(self.names(f), self.names(t)))]
+                 for x, y in zip(*_align("cond", self.names(f), self.names(t)))]
                 for f, t in zip(false, true)]
 
     def closed(self, jx, args: list) -> list:
@@ -309,14 +309,6 @@ class _Printer:
             for var, o in zip(eqn.outvars, outs):
                 env[var] = o
         return [read(v) for v in jx.outvars]
-
-
-def _align(*lists) -> list:
-    """Element lists of equal length, a one-element list repeated."""
-    n = max(len(x) for x in lists)
-    if any(len(x) not in (1, n) for x in lists):
-        raise Unsupported("ckernel: operands of different sizes")
-    return [x * n if len(x) == 1 else x for x in lists]
 
 
 def source(fn, in_rows: tuple, dtype, width: int = None) -> tuple[str, int]:
