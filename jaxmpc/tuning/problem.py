@@ -82,7 +82,7 @@ class Range:
         return Range(lo, hi, self.log, self.integer)
 
 
-LOCAL_SEARCHES = ("box", "cmaes")
+LOCAL_SEARCHES = ("box", "cmaes", "cmaes_starts")
 """The local searches of `Budget.local`."""
 
 
@@ -109,8 +109,13 @@ class Budget:
         `local_population` candidates (one compiled call each), restarted from the
         best point with half the step when it converges; infeasible points rank
         last. On a rugged loss (quantised encoders) it finds better points of the
-        basin than the boxes for the same evaluations (docs/issue12_baselines.md).
+        basin than the boxes for the same evaluations (docs/issue12_baselines.md),
+        but every restart stays in the first basin. "cmaes_starts": `local_starts`
+        CMA-ES runs share the evaluations, half from the distinct feasible screened
+        points best first, the rest from seeded random means, infeasible points
+        ranked by how far they break the constraints: it leaves the first basin.
       local_population: candidates per CMA-ES generation.
+      local_starts: CMA-ES runs of "cmaes_starts".
       rho_check: "all" (rho of every screened candidate) or an integer: rho
         only for that many best candidates by loss.
     """
@@ -127,6 +132,7 @@ class Budget:
     rho_check: Any = "all"
     local: str = "box"
     local_population: int = 16
+    local_starts: int = 4
 
     def __post_init__(self):
         if self.local not in LOCAL_SEARCHES:
@@ -134,6 +140,9 @@ class Budget:
         if not (isinstance(self.local_population, int) and self.local_population >= 2):
             raise ValueError(f"budget.local_population: got {self.local_population!r}; "
                              "expected an integer >= 2")
+        if not (isinstance(self.local_starts, int) and self.local_starts >= 1):
+            raise ValueError(f"budget.local_starts: got {self.local_starts!r}; "
+                             "expected an integer >= 1")
 
     def describe(self) -> dict:
         return dataclasses.asdict(self)

@@ -252,6 +252,54 @@ def _local_rounds(problem: Problem, group: dict, names: tuple, sr: ScreenResult,
     return out
 
 
+def _cmaes_rank(problem: Problem, sr: ScreenResult) -> np.ndarray:
+    """(K,) finite values for CMA-ES (the `cmaes` package needs them): the objective
+    where feasible; above every feasible value where not, ordered by how far a
+    candidate breaks its constraints (so a generation with no feasible member
+    still moves towards the feasible set)."""
+    c = problem.constraints
+    rho = np.where(np.isnan(sr.rho), np.inf, sr.rho)
+    floor = c.tuning_tension_floor
+    worst_t = np.min(sr.min_tension, axis=1)
+    breach = (np.clip(rho - c.rho_max, 0.0, 1.0)
+              + np.clip((floor - worst_t) / max(abs(floor), 1e-3), 0.0, 1.0)
+              + np.mean(sr.diverged, axis=1))
+    return np.where(sr.feasible, _feasible_objective(sr), 1e30 * (1.0 + breach))
+
+
+def _rank_last(sr: ScreenResult) -> np.ndarray:
+    """The feasible objective, 1e30 where infeasible (`_local_cmaes`'s ranking)."""
+    y = _feasible_objective(sr)
+    return np.where(np.isfinite(y), y, 1e30)
+
+
+def _cmaes_run(problem: Problem, group: dict, names: tuple, mean: np.ndarray, sigma: float,
+               evals: int, budget: Budget, seed: int, rank) -> tuple[list, float, np.ndarray]:
+    """One CMA-ES run (generations of `local_population`, each one `screen` call, rho
+    included) in the unit cube of `names`, from `mean` with step `sigma`, until it
+    converges or has spent `evals` evaluations (whole generations). CMA-ES is told
+    `rank(sr)`, (K,) finite values. Returns (the ScreenResults, the best feasible
+    objective, its unit-cube point or None)."""
+    import cmaes
+
+    ranges = [problem.space[k] for k in names]
+    pop, out, best_obj, best_u = budget.local_population, [], np.inf, None
+    opt = cmaes.CMA(mean=mean, sigma=sigma, bounds=np.array([[0.0, 1.0]] * len(names)),
+                    population_size=pop, seed=seed)
+    while evals >= pop and not opt.should_stop():
+        U = np.stack([opt.ask() for _ in range(pop)])
+        lr = screen(problem, group, {k: r.from_unit(U[:, j])
+                                     for j, (k, r) in enumerate(zip(names, ranges))}, rho=True)
+        out.append(lr)
+        evals -= pop
+        y = _feasible_objective(lr)
+        j = int(np.argmin(y))
+        if y[j] < best_obj:
+            best_obj, best_u = float(y[j]), U[j]
+        opt.tell(list(zip(U, rank(lr))))
+    return out, best_obj, best_u
+
+
 def _local_cmaes(problem: Problem, group: dict, names: tuple, sr: ScreenResult,
                  budget: Budget, seed: int) -> list[ScreenResult]:
     """CMA-ES over the unit cube of the group's active parameters (each Range's own
@@ -261,37 +309,80 @@ def _local_cmaes(problem: Problem, group: dict, names: tuple, sr: ScreenResult,
     so far with half the step. Infeasible candidates rank last (cmaes needs finite
     values). The global screen finds the basin; this adapts its steps to the
     basin's shape, which on a rugged quantised loss finds better points than
-    shrinking boxes (`_local_rounds`) for the same evaluations."""
-    import cmaes
-
+    shrinking boxes (`_local_rounds`) for the same evaluations. Every restart stays
+    in the first basin; `_local_cmaes_starts` leaves it."""
     obj = _feasible_objective(sr)
     if not names or not np.isfinite(obj).any():
         return []
-    ranges = [problem.space[k] for k in names]
     i = int(np.argmin(obj))
     best_obj = float(obj[i])
-    best_u = np.clip([r.to_unit(sr.params[k][i]) for k, r in zip(names, ranges)], 0.0, 1.0)
+    best_u = np.clip([problem.space[k].to_unit(sr.params[k][i]) for k in names], 0.0, 1.0)
     pop, left = budget.local_population, budget.local_rounds * len(obj)
     sigma, restart, out = budget.local_factor, 0, []
     while left >= pop:
-        opt = cmaes.CMA(mean=best_u, sigma=sigma, bounds=np.array([[0.0, 1.0]] * len(names)),
-                        population_size=pop, seed=seed + 2000 + restart)
-        while left >= pop and not opt.should_stop():
-            U = np.stack([opt.ask() for _ in range(pop)])
-            lr = screen(problem, group, {k: r.from_unit(U[:, j])
-                                         for j, (k, r) in enumerate(zip(names, ranges))}, rho=True)
-            out.append(lr)
-            left -= pop
-            y = _feasible_objective(lr)
-            j = int(np.argmin(y))
-            if y[j] < best_obj:
-                best_obj, best_u = float(y[j]), U[j]
-            opt.tell(list(zip(U, np.where(np.isfinite(y), y, 1e30))))
+        run, o, u = _cmaes_run(problem, group, names, best_u, sigma, left, budget,
+                               seed + 2000 + restart, _rank_last)
+        if not run:        # converged before its first generation: nothing left to learn
+            break
+        out += run
+        left -= len(run) * pop
+        if o < best_obj:
+            best_obj, best_u = o, u
         restart, sigma = restart + 1, 0.5 * sigma
     return out
 
 
-LOCAL = {"box": _local_rounds, "cmaes": _local_cmaes}
+def distinct_starts(U: np.ndarray, order, apart: float) -> list[int]:
+    """The rows of U (unit cube) taken in `order` (best first) that differ from every
+    earlier kept row by more than `apart` in some coordinate (max-norm)."""
+    kept: list[int] = []
+    for i in order:
+        if all(np.max(np.abs(U[i] - U[j])) > apart for j in kept):
+            kept.append(int(i))
+    return kept
+
+
+def _local_cmaes_starts(problem: Problem, group: dict, names: tuple, sr: ScreenResult,
+                        budget: Budget, seed: int) -> list[ScreenResult]:
+    """Multi-start CMA-ES: `local_starts` runs (`_cmaes_run`) share the local_rounds x K
+    evaluations (what a run that converges early leaves goes to the next), each from
+    another basin. Up to half of the starts (rounded up) are the group's feasible
+    screened points, best first, each more than `local_factor` from the earlier ones
+    (max-norm, unit cube), at step `local_factor`; the rest are seeded random means at
+    twice the step (no basin in view), since under a thin feasible set the few
+    feasible screened points may all lie in one basin. Infeasible candidates rank by
+    how far they break the constraints (`_cmaes_rank`), so a run from a random mean
+    finds the feasible set.
+
+    Why: under a thin feasible set one start is not enough. The ninth robot position
+    search's single start (`_local_cmaes`) stayed in the filter-off basin, where a
+    CMA-ES baseline from random means found a 10 % better filtered PID (docs/issue12.md)."""
+    obj = _feasible_objective(sr)
+    if not names:
+        return []
+    U = np.clip(np.stack([problem.space[k].to_unit(sr.params[k]) for k in names], axis=1),
+                0.0, 1.0)
+    order = [i for i in np.argsort(obj, kind="stable") if np.isfinite(obj[i])]
+    screened = -(-budget.local_starts // 2)      # at most half: they may share one basin
+    starts = [(U[i], budget.local_factor)
+              for i in distinct_starts(U, order, budget.local_factor)][:screened]
+    rng = np.random.default_rng(seed + 3000)
+    starts += [(rng.random(len(names)), 2 * budget.local_factor)
+               for _ in range(budget.local_starts - len(starts))]
+    pop, left, out = budget.local_population, budget.local_rounds * len(obj), []
+    for n, (mean, sigma) in enumerate(starts):
+        gens = left // pop
+        share = max(gens // (len(starts) - n), min(gens, 1)) * pop
+        if not share:
+            break
+        run, _, _ = _cmaes_run(problem, group, names, mean, sigma, share, budget,
+                               seed + 2000 + n, lambda lr: _cmaes_rank(problem, lr))
+        out += run
+        left -= len(run) * pop
+    return out
+
+
+LOCAL = {"box": _local_rounds, "cmaes": _local_cmaes, "cmaes_starts": _local_cmaes_starts}
 """Budget.local -> the local search of a refined group (the same signature)."""
 
 

@@ -83,6 +83,7 @@ BUDGET_SCHEMA = Table({
     "rho_check": Either((Choice(("all",)), Number(1, 2**22, integer=True)), default="all"),
     "local": Choice(S.LOCAL_SEARCHES, default="box"),
     "local_population": Number(2, 4096, integer=True, default=16),
+    "local_starts": Number(1, 4096, integer=True, default=4),
     "seed": Number(0, 2**31 - 1, integer=True, default=0),
 }, default={})
 """The [budget] table (`problem.Budget`'s fields, and the Sobol seed)."""
@@ -320,6 +321,7 @@ def write_result(path, s: dict, problem: S.Problem, res: S.SearchResult, meta: d
         refine_groups=s["budget"].refine_groups, steps=s["budget"].steps,
         learning_rate=s["budget"].learning_rate, local_rounds=s["budget"].local_rounds,
         local=s["budget"].local, local_population=s["budget"].local_population,
+        **({"local_starts": s["budget"].local_starts} if s["budget"].local == "cmaes_starts" else {}),
         rho_check=str(s["budget"].rho_check), seed=s["seed"])
     # Best feasible screened objective per static group (quoted keys: they hold '=' and ',').
     tables["metadata.search"] = {json.dumps(r["group"]): float(r["best_objective"]) for r in res.groups}
