@@ -2,8 +2,10 @@
 realisation (the sixth search's, shipped until 2026-12-21) break their tension floor under a
 hundredth of an encoder count of noise follows from the recorded
 `benchmarks/tension_margin.py --noise 7.67e-6 --seeds 4 --dtypes float64` output
-(docs/benchmarks/tension_margin_robot_position_001count.txt), and the seventh search's
-numbers, which the README quotes, are the shipped files'.
+(docs/benchmarks/tension_margin_robot_position_001count.txt); the seventh and ninth
+searches' numbers, which the README quotes, are their files'; and the tenth search's PID
+with the ninth search's MPC, the README's shipped pair since 2026-12-22, are the shipped
+files.
 
 No rollout is run: the record is the benchmark's output (the files' check on their tuning
 variants, noise-free and through 4 draws a payload); what is checked is that the README's
@@ -23,13 +25,15 @@ ROOT = Path(__file__).parents[1]
 README = " ".join((ROOT / "README.md").read_text().split())
 RECORDS = ROOT / "docs" / "benchmarks"
 BEFORE = RECORDS / "tension_margin_robot_position_001count.txt"  # the sixth search's files
-UNSEEN = RECORDS / "tension_margin_robot_position_unseen_draws.txt"  # the shipped files
+UNSEEN = RECORDS / "tension_margin_robot_position_unseen_draws.txt"  # the seventh search's
 UNSEEN_32 = RECORDS / "tension_margin_robot_position_unseen_draws_32.txt"  # the same, 32 draws
 LINE = re.compile(r"(tuned_\w+)\.toml float64 noise (\S+): min tension per variant \[(.*?)\] N "
                   r"\(min (\S+)\); objective (\S+); feasible (True|False)")
 FILES = ("tuned_pid_robot_position", "tuned_mpc_robot_position")  # as the record names them
 REPLACED = {name: RECORDS / f"sixth_search_robot_position_{c}.toml"
             for name, c in zip(FILES, ("pid", "mpc"))}  # the files BEFORE checked
+SEVENTH = {name: RECORDS / f"seventh_search_robot_position_{c}.toml"
+           for name, c in zip(FILES, ("pid", "mpc"))}  # shipped 2026-12-21 to 2026-12-22
 SHIPPED = {name: ROOT / "sweeps" / "paper" / f"{name}.toml" for name in FILES}
 FILE_RTOL = 1e-4  # the record is a re-check under today's code of the file's recorded loss
 
@@ -50,7 +54,7 @@ def _loss_change(rec: dict) -> tuple[float, ...]:
 
 
 @pytest.mark.parametrize("record, files",
-                         [(BEFORE, REPLACED), (UNSEEN, SHIPPED), (UNSEEN_32, SHIPPED)],
+                         [(BEFORE, REPLACED), (UNSEEN, SEVENTH), (UNSEEN_32, SEVENTH)],
                          ids=["before", "unseen", "unseen_32"])
 def test_the_record_is_of_the_files_it_names(record, files):
     """Its noise-free line (the spec's own variants) re-checks each file's recorded loss."""
@@ -73,11 +77,11 @@ def test_readme_tension_floor_under_a_hundredth_count_is_the_record():
     assert "the PID's loss rose 22.8 %, the MPC's 1.0 %" in README
 
 
-def test_readme_seventh_search_numbers_are_the_shipped_files():
-    """'PID 0.0024582, MPC 0.0214626, the PID's edge 8.7x': the shipped files of the
-    noise-averaged position searches, each feasible on all of its 8 variants (4 draws a
-    payload)."""
-    meta = {c: tomllib.loads(SHIPPED[name].read_text())["metadata"]
+def test_readme_seventh_search_numbers_are_its_files():
+    """'PID 0.0024582, MPC 0.0214626, the PID's edge 8.7x': the seventh search's files (the
+    first noise-averaged position searches), each feasible on all of its 8 variants (4 draws
+    a payload)."""
+    meta = {c: tomllib.loads(SEVENTH[name].read_text())["metadata"]
             for c, name in zip(("pid", "mpc"), FILES)}
     for m in meta.values():
         assert m["constraints"]["feasible"] and m["criterion"]["variants"] == 8
@@ -165,3 +169,45 @@ def test_readme_ninth_search_pid_is_beaten_by_the_recorded_baseline():
     mpc = tomllib.loads(NINTH["mpc"].read_text())["metadata"]["criterion"]["loss"]
     assert (f"{cma['loss64']:.5g}", f"{mpc / cma['loss64']:.1f}") == ("0.0033874", "12.4")
     assert "found a better PID (0.0033874," in README and "the edge is 12.4×" in README
+
+
+TENTH_PID = RECORDS / "tenth_search" / "tuned_pid_robot_position.toml"
+
+
+def test_shipped_position_pair_is_the_tenth_pid_and_the_ninth_mpc():
+    """The shipped files are the records' files, byte for byte: the tenth search's PID and
+    the ninth search's MPC (whose own search with the tenth's local phase scored worse)."""
+    assert SHIPPED["tuned_pid_robot_position"].read_text() == TENTH_PID.read_text()
+    assert SHIPPED["tuned_mpc_robot_position"].read_text() == NINTH["mpc"].read_text()
+    worse = tomllib.loads((RECORDS / "tenth_search" / "tuned_mpc_robot_position_cmaes_starts"
+                           ".toml").read_text())["metadata"]["criterion"]["loss"]
+    mpc = tomllib.loads(NINTH["mpc"].read_text())["metadata"]["criterion"]["loss"]
+    assert worse > mpc and f"{worse:.6g}" == "0.0442632"
+    assert "The same local phase gave the MPC 0.0442632, worse than its box phase's 0.0418697" in README
+
+
+def test_readme_tenth_search_numbers_are_the_shipped_files():
+    """'PID 0.0031779 (tau_f 0.30 ms, 6.2 % below that baseline at the same 10,429
+    evaluations; held-out minimum tension 0.170 N) ... the PID's edge is 13.2x': the shipped
+    PID, under the margin on its tuning draws and the plain floor on 64 held out, against the
+    recorded CMA-ES baseline at the same budget, and against the shipped MPC."""
+    meta = tomllib.loads(SHIPPED["tuned_pid_robot_position"].read_text())["metadata"]
+    con, crit, budget = meta["constraints"], meta["criterion"], meta["budget"]
+    assert con["feasible"] and con["tension_margin"] == 0.15 and con["holdout_variants"] == 64
+    assert con["min_tension"] >= con["tuning_tension_floor"]
+    assert con["holdout_min_tension"] >= con["tension_floor"] and con["edges"] == "none"
+    assert budget["local"] == "cmaes_starts"
+    pid = crit["loss"]
+    mpc = tomllib.loads(SHIPPED["tuned_mpc_robot_position"].read_text())["metadata"]
+    (out,) = json.loads((RECORDS / "ninth_search" / "baselines_pid_cmaes.json").read_text())
+    cma = {r["method"]: r for r in out["rows"]}["cma-es"]
+    evaluations = (budget["rollouts"] + budget["gradient_evaluations"]) // crit["variants"]
+    assert out["rows"][0]["evaluations"] == evaluations == 10429  # the ninth's budget, the same
+    assert (f"{pid:.5g}", f"{100 * (1 - pid / cma['loss64']):.1f}",
+            f"{con['holdout_min_tension']:.3f}", f"{mpc['criterion']['loss'] / pid:.1f}") == (
+        "0.0031779", "6.2", "0.170", "13.2")
+    assert ("**PID 0.0031779** (tau_f 0.30 ms, 6.2 % below that baseline at the same 10,429 "
+            "evaluations; held-out minimum tension 0.170 N)") in README
+    assert "the PID's edge is 13.2×" in README
+    tau_f = tomllib.loads(SHIPPED["tuned_pid_robot_position"].read_text())["pid"]["tau_f"]
+    assert {f"{1e3 * t:.2f}" for t in tau_f} == {"0.30"}  # ms: the filter on

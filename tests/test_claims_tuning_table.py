@@ -194,21 +194,29 @@ def test_full_budget_baselines_ran_against_the_shipped_file_and_readme_quotes_th
 
 
 BASELINE_COLUMNS = ("random", "grid", "cma-es", "optuna-tpe", "nelder-mead")  # README order
+NOT_RUN = "not run yet"
+PENDING = {  # README row -> the baselines not yet run at its shipped file's budget (shown NOT_RUN)
+    # The position pair installed 2026-12-22 (tenth search's PID, ninth search's MPC); each of
+    # these is 20-60 minutes of one CPU core.
+    "robot position, PID": {"random", "grid", "optuna-tpe"},
+    "robot position, MPC": {"random", "grid", "nelder-mead"},
+}
 
 
 @pytest.mark.parametrize("label", ROWS)
 def test_readme_baseline_table_row_is_its_benchmarks_row(label):
     """Each row of the README's baseline table is, cell for cell, the full-budget benchmark
     of its shipped file: the tuner's loss in bold, then every baseline in the README's column
-    order, then the evaluations each. Every column must have run; on failure the message is
-    the row to paste."""
+    order, then the evaluations each. Every column must have run, but those PENDING names
+    (printed NOT_RUN); on failure the message is the row to paste."""
     runs = _full_budget_runs(ROWS[label])
     tuner = runs[0]["rows"][0]
     losses = {row["method"]: row["loss64"] for run in runs for row in run["rows"][1:]}
-    missing = [m for m in BASELINE_COLUMNS if m not in losses]
-    assert not missing, f"{label}: no full-budget run of {missing}"
+    missing = {m for m in BASELINE_COLUMNS if m not in losses}
+    assert missing == PENDING.get(label, set()), f"{label}: no full-budget run of {missing}"
     expected = (f"| {label} | **{_shown(tuner['loss64'])}** | "
-                + " | ".join(_shown(losses[m]) for m in BASELINE_COLUMNS)
+                + " | ".join(_shown(losses[m]) if m in losses else NOT_RUN
+                             for m in BASELINE_COLUMNS)
                 + f" | {tuner['evaluations']:,} |")
     table = README[README.index("At the shipped searches' own budget"):]
     shown = re.search(rf"^\| {re.escape(label)} \|.*$", table, re.M)
