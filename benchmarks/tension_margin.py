@@ -12,6 +12,7 @@ Usage: python benchmarks/tension_margin.py   (about 15 minutes on 2 CPU cores)
            # other gains files (a search's tuned.toml) in place of the shipped pair
 """
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -48,8 +49,10 @@ def perturbed_problem(s: dict, problem0: S.Problem, noise: float, seeds: int,
                                   vs.random, seeds, vs.seed if seed is None else seed)
     base = cast(ro.default_scenario(cfg, seed=vs.seed), jnp.dtype(dtype))
     batch, _ = variants_from_spec(cfg, vs, base)
+    # These draws are the check here: the spec's held-out one (Constraints.holdout) is not run.
     return S.Problem(cfg, batch, problem0.space, problem0.groups, problem0.loss,
-                     problem0.objective, problem0.constraints, problem0.fixed)
+                     problem0.objective, dataclasses.replace(problem0.constraints, holdout=False),
+                     problem0.fixed)
 
 
 def main(argv=None) -> None:

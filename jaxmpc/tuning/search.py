@@ -23,8 +23,10 @@ the global picture, then refines:
   3. Refinement, coarse to fine, in the best `refine_groups` groups. First a
      local search of local_rounds x n_screen candidates (`Budget.local`): Sobol
      screenings in boxes that halve around the best point so far ("box", each
-     reusing the screen's compiled call) or CMA-ES generations ("cmaes"): they
-     find the best of the basin,
+     reusing the screen's compiled call) or CMA-ES generations ("cmaes", from the
+     best screened point; "cmaes_starts", several runs from distinct screened
+     points and random means, which leave the first basin): they find the best
+     of the basin,
      including what the gradient cannot move (an integer H_p under the
      preview or the general law, whose horizon is a mask; lambda) and the
      narrow feasible band where rho nearly binds. Their best `top_k` points go
