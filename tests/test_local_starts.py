@@ -91,6 +91,18 @@ def test_random_starts_reach_the_deep_basin_by_the_breach_ranking(two_basins):
     assert sum(r.objective.shape[0] for r in rounds) <= 256
 
 
+def test_breach_ranking_is_finite_and_orders_the_infeasible(two_basins):
+    """Feasible points keep their loss; infeasible ones rank above all of them, the
+    farther from feasible the higher, and a NaN run (rho, tension) ranks finite and last."""
+    problem, sr = two_basins
+    bad = sr._replace(rho=np.array([0.5, 1.1, 1.3, np.nan]),
+                      min_tension=np.array([[np.inf], [np.inf], [np.inf], [np.nan]]),
+                      feasible=np.array([True, False, False, False]))
+    r = S._cmaes_rank(problem, bad)
+    assert np.all(np.isfinite(r)) and r[0] == bad.objective[0]
+    assert r[0] < 1e30 <= r[1] < r[2] < r[3]
+
+
 def test_distinct_starts_and_budget_validation():
     U = np.array([[0.0, 0.0], [0.1, 0.05], [0.5, 0.0], [0.55, 0.1]])
     assert S.distinct_starts(U, [0, 1, 2, 3], 0.15) == [0, 2]

@@ -263,6 +263,7 @@ def _cmaes_rank(problem: Problem, sr: ScreenResult) -> np.ndarray:
     rho = np.where(np.isnan(sr.rho), np.inf, sr.rho)
     floor = c.tuning_tension_floor
     worst_t = np.min(sr.min_tension, axis=1)
+    worst_t = np.where(np.isnan(worst_t), -np.inf, worst_t)    # a NaN run: the worst breach
     breach = (np.clip(rho - c.rho_max, 0.0, 1.0)
               + np.clip((floor - worst_t) / max(abs(floor), 1e-3), 0.0, 1.0)
               + np.mean(sr.diverged, axis=1))
