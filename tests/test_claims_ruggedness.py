@@ -106,8 +106,10 @@ def test_readme_ruggedness_of_the_noise_averaged_pendulum_criterion_is_the_recor
 
 CHALLENGES = [  # (record, evaluations a group, how the README quotes each run's best and file)
     ("challenge_shipped_pendulum_pid_noise_averaged.json", 512, "best {best:.2f} against {file:.2f}"),
-    ("challenge_shipped_robot_position_noise_averaged.json", 256, "{best:.5g} against {file:.5g}"),
-    ("challenge_shipped_robot_position_noise_averaged_sigma03.json", 256,
+    # The shipped position pair (2026-12-22); the seventh search's pair had
+    # challenge_shipped_robot_position_noise_averaged{,_sigma03}.json.
+    ("tenth_search/challenge_shipped_robot_position.json", 256, "{best:.5g} against {file:.5g}"),
+    ("tenth_search/challenge_shipped_robot_position_sigma03.json", 256,
      "{best:.5g} against {file:.5g}"),
 ]
 

@@ -125,18 +125,11 @@ FULL_BUDGET = {  # shipped file -> (baselines benchmarks at its search's budget,
                                        "tuning_baselines_robot_velocity_mpc_full_others.json",
                                        "tuning_baselines_robot_velocity_mpc_full_nm.json"),
                                       False),
-    # The position pair on its noise-averaged criterion (2026-12-21, third session); the
-    # *_full_* JSONs are the record of the noise-free files it replaced.
-    "tuned_pid_robot_position.toml": (("tuning_baselines_robot_position_pid_noise_averaged.json",
-                                       "tuning_baselines_robot_position_pid_noise_averaged_2"
-                                       ".json",
-                                       "tuning_baselines_robot_position_pid_noise_averaged_3"
-                                       ".json"), False),
-    "tuned_mpc_robot_position.toml": (("tuning_baselines_robot_position_mpc_noise_averaged.json",
-                                       "tuning_baselines_robot_position_mpc_noise_averaged_2"
-                                       ".json",
-                                       "tuning_baselines_robot_position_mpc_noise_averaged_3"
-                                       ".json"), False),
+    # The position pair under the tension margin (installed 2026-12-22): the tenth search's
+    # PID and the ninth search's MPC, each against the baselines run at its budget so far
+    # (PENDING names the rest). The seventh search's pair had the *_noise_averaged* JSONs.
+    "tuned_pid_robot_position.toml": (("tenth_search/baselines_pid_nm.json",), False),
+    "tuned_mpc_robot_position.toml": (("ninth_search/baselines_mpc_optuna.json",), False),
     # The pendulum pair on its noise-averaged criterion (2026-12-21). On the deterministic one
     # before it, Optuna's TPE beat the PID file (tuning_baselines_pendulum_pid_full.json).
     "tuned_pid_pendulum_velocity.toml": (("tuning_baselines_pendulum_pid_noise_averaged.json",
@@ -198,8 +191,8 @@ NOT_RUN = "not run yet"
 PENDING = {  # README row -> the baselines not yet run at its shipped file's budget (shown NOT_RUN)
     # The position pair installed 2026-12-22 (tenth search's PID, ninth search's MPC); each of
     # these is 20-60 minutes of one CPU core.
-    "robot position, PID": {"random", "grid", "optuna-tpe"},
-    "robot position, MPC": {"random", "grid", "nelder-mead"},
+    "robot position, PID": {"random", "grid", "cma-es", "optuna-tpe"},
+    "robot position, MPC": {"random", "grid", "cma-es", "nelder-mead"},
 }
 
 
