@@ -211,3 +211,16 @@ def test_readme_tenth_search_numbers_are_the_shipped_files():
     assert "the PID's edge is 13.2×" in README
     tau_f = tomllib.loads(SHIPPED["tuned_pid_robot_position"].read_text())["pid"]["tau_f"]
     assert {f"{1e3 * t:.2f}" for t in tau_f} == {"0.30"}  # ms: the filter on
+
+
+def test_readme_shipped_pair_on_32_further_unseen_draws_is_the_record():
+    """'On 32 more draws a payload that neither search used (seed 2) the shipped pair keeps the
+    plain floor on all 64 (PID 0.160 N, MPC 0.140 N) and no cable pushes'."""
+    rec = _record(RECORDS / "tenth_search" / "unseen_draws_32_seed2.txt")
+    for name in FILES:  # the record is of the shipped files
+        meta = tomllib.loads(SHIPPED[name].read_text())["metadata"]
+        assert rec[(name, False)][1] == pytest.approx(meta["criterion"]["loss"], rel=FILE_RTOL)
+    noisy = [rec[(name, True)][3] for name in FILES]
+    assert [len(t) for t in noisy] == [64, 64] and min(min(t) for t in noisy) >= 0.1
+    assert tuple(f"{min(t):.3f}" for t in noisy) == ("0.160", "0.140")
+    assert "keeps the plain floor on all 64 (PID 0.160 N, MPC 0.140 N) and no cable pushes" in README
