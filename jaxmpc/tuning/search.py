@@ -267,7 +267,7 @@ def _cmaes_rank(problem: Problem, sr: ScreenResult) -> np.ndarray:
     breach = (np.clip(rho - c.rho_max, 0.0, 1.0)
               + np.clip((floor - worst_t) / max(abs(floor), 1e-3), 0.0, 1.0)
               + np.mean(sr.diverged, axis=1))
-    return np.where(sr.feasible, _feasible_objective(sr), 1e30 * (1.0 + breach))
+    return np.where(sr.feasible, sr.objective, 1e30 * (1.0 + breach))
 
 
 def _rank_last(sr: ScreenResult) -> np.ndarray:

@@ -321,6 +321,8 @@ def write_result(path, s: dict, problem: S.Problem, res: S.SearchResult, meta: d
         refine_groups=s["budget"].refine_groups, steps=s["budget"].steps,
         learning_rate=s["budget"].learning_rate, local_rounds=s["budget"].local_rounds,
         local=s["budget"].local, local_population=s["budget"].local_population,
+        # local_starts only where it is used: a rerun of a spec with another local phase
+        # writes the same metadata keys as its shipped file.
         **({"local_starts": s["budget"].local_starts} if s["budget"].local == "cmaes_starts" else {}),
         rho_check=str(s["budget"].rho_check), seed=s["seed"])
     # Best feasible screened objective per static group (quoted keys: they hold '=' and ',').
