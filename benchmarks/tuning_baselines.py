@@ -407,9 +407,11 @@ def tuner_row_from_run(source: Path, s: dict, problem: S.Problem) -> dict:
 
 
 def run_problem(name, full, batch, seed, methods, referee=True, local=None, tuner_result=None,
-                json_path=None):
+                json_path=None, budget_scale=1.0):
     """One problem's table (a dict, `format_table`'s input). With `json_path`, the rows
-    so far are written there after every method, so an interrupted run keeps them."""
+    so far are written there after every method, so an interrupted run keeps them.
+    `budget_scale`: each baseline gets this many times the tuner's evaluations (1: the
+    same budget, the fair table; more: a harder challenge of the tuner's result)."""
     spec_path, s, problem, budget = build(name, full, local)
     N = problem.n_variants
     groups = list(problem.all_groups())
@@ -431,7 +433,7 @@ def run_problem(name, full, batch, seed, methods, referee=True, local=None, tune
     # A float64 criterion is its own referee: each row's re-check by
     # `S.check` is already the float64 score.
     own_referee = referee and dtype == "float64"
-    rows, evals = [], row["evaluations"]
+    rows, evals = [], int(round(row["evaluations"] * budget_scale))
 
     def add(row):
         if own_referee:
@@ -441,10 +443,10 @@ def run_problem(name, full, batch, seed, methods, referee=True, local=None, tune
     def table(rows, partial=False):
         return dict(problem=name, spec=spec_path, duration=problem.cfg.duration, variants=N,
                     groups=len(groups), dtype=dtype, budget=budget.describe(), rows=rows,
-                    **({"partial": True} if partial else {}))
+                    budget_scale=budget_scale, **({"partial": True} if partial else {}))
     add(row)
     print(f"  tuner budget: {row['eval_detail']} evaluations, {row['wall_compile_s']:.0f} s "
-          f"with compile", flush=True)
+          f"with compile; each baseline gets {evals}", flush=True)
     ev = Evaluator(problem, batch)
     for m in methods:
         ev.method = m
@@ -517,7 +519,9 @@ def format_table(out: dict) -> str:
                      f"{', '.join(f'{k}:{v}' for k, v in r['edges'].items()) or '-'} |")
     tuner = out["rows"][0][key]
     beaten = [r["method"] for r in out["rows"][1:] if r[key] < tuner]
-    lines.append(f"verdict ({'float64' if ref else 'float32'} re-check): " + (
+    scale = out.get("budget_scale", 1.0)
+    at = "" if scale == 1.0 else f", baselines at {scale:g}x the tuner's budget"
+    lines.append(f"verdict ({'float64' if ref else 'float32'} re-check{at}): " + (
         "the tuner is at least as good as every baseline" if not beaten
         else f"BEATEN by {', '.join(beaten)}"))
     gaps = [abs(r["loss"] - r["search_loss"]) / max(abs(r["loss"]), 1e-300)
@@ -540,6 +544,9 @@ def main(argv=None):
                     help="candidates per compiled call (CMA-ES population, TPE batch)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--budget-scale", type=float, default=1.0,
+                    help="each baseline gets this many times the tuner's evaluations (default "
+                         "1, the same budget; more: a harder challenge of the tuner's result)")
     ap.add_argument("--no-referee", dest="referee", action="store_false",
                     help="skip the float64 re-check of every method's best point")
     ap.add_argument("--local", default=None, choices=S.LOCAL_SEARCHES,
@@ -556,6 +563,8 @@ def main(argv=None):
         unknown = [n for n in given.split(",") if n not in known]
         if unknown:
             ap.error(f"{flag}: unknown {unknown}; expected some of {list(known)}")
+    if not (args.budget_scale > 0 and math.isfinite(args.budget_scale)):
+        ap.error(f"--budget-scale: got {args.budget_scale}; expected a finite number > 0")
     if args.tuner_result and not (args.full and "," not in args.problems and not args.local):
         ap.error("--tuner-result: needs --full and one problem, without --local (it is the "
                  "spec's own search at the spec's budget)")
@@ -574,7 +583,8 @@ def main(argv=None):
             with tempfile.NamedTemporaryFile(suffix=".json") as tmp:
                 cmd = [sys.executable, __file__, "--problems", name, "--json", tmp.name,
                        "--batch", str(args.batch), "--seed", str(args.seed),
-                       "--methods", args.methods] + (["--full"] if args.full else []) + (
+                       "--methods", args.methods, "--budget-scale", str(args.budget_scale)
+                       ] + (["--full"] if args.full else []) + (
                        [] if args.referee else ["--no-referee"]) + (
                        ["--local", args.local] if args.local else [])
                 subprocess.run(cmd, check=True)
@@ -584,7 +594,8 @@ def main(argv=None):
         print("\n\n".join(format_table(o) for o in outs))
         return 0
     out = run_problem(names[0], args.full, args.batch, args.seed, args.methods.split(","),
-                      args.referee, args.local, args.tuner_result, args.json)
+                      args.referee, args.local, args.tuner_result, args.json,
+                      args.budget_scale)
     print("\n" + format_table(out), flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps([out], indent=1, default=float))
