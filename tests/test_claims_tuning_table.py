@@ -132,7 +132,9 @@ FULL_BUDGET = {  # shipped file -> (baselines benchmarks at its search's budget,
                                        "tenth_search/baselines_pid_tpe.json",
                                        "tenth_search/baselines_pid_cmaes.json",
                                        "tenth_search/baselines_pid_random_grid.json"), False),
-    "tuned_mpc_robot_position.toml": (("ninth_search/baselines_mpc_optuna.json",), False),
+    "tuned_mpc_robot_position.toml": (("ninth_search/baselines_mpc_optuna.json",
+                                       "tenth_search/baselines_mpc_cmaes_random_grid.json"),
+                                      False),
     # The pendulum pair on its noise-averaged criterion (2026-12-21). On the deterministic one
     # before it, Optuna's TPE beat the PID file (tuning_baselines_pendulum_pid_full.json).
     "tuned_pid_pendulum_velocity.toml": (("tuning_baselines_pendulum_pid_noise_averaged.json",
@@ -194,7 +196,7 @@ NOT_RUN = "not run yet"
 PENDING = {  # README row -> the baselines not yet run at its shipped file's budget (shown NOT_RUN)
     # The position pair installed 2026-12-22 (tenth search's PID, ninth search's MPC); each of
     # these is 20-60 minutes of one CPU core.
-    "robot position, MPC": {"random", "grid", "cma-es", "nelder-mead"},
+    "robot position, MPC": {"nelder-mead"},
 }
 
 
