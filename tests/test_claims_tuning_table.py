@@ -133,8 +133,8 @@ FULL_BUDGET = {  # shipped file -> (baselines benchmarks at its search's budget,
                                        "tenth_search/baselines_pid_cmaes.json",
                                        "tenth_search/baselines_pid_random_grid.json"), False),
     "tuned_mpc_robot_position.toml": (("ninth_search/baselines_mpc_optuna.json",
-                                       "tenth_search/baselines_mpc_cmaes_random_grid.json"),
-                                      False),
+                                       "tenth_search/baselines_mpc_cmaes_random_grid.json",
+                                       "tenth_search/baselines_mpc_nm.json"), False),
     # The pendulum pair on its noise-averaged criterion (2026-12-21). On the deterministic one
     # before it, Optuna's TPE beat the PID file (tuning_baselines_pendulum_pid_full.json).
     "tuned_pid_pendulum_velocity.toml": (("tuning_baselines_pendulum_pid_noise_averaged.json",
@@ -193,10 +193,9 @@ def test_full_budget_baselines_ran_against_the_shipped_file_and_readme_quotes_th
 
 BASELINE_COLUMNS = ("random", "grid", "cma-es", "optuna-tpe", "nelder-mead")  # README order
 NOT_RUN = "not run yet"
-PENDING = {  # README row -> the baselines not yet run at its shipped file's budget (shown NOT_RUN)
-    # The position pair installed 2026-12-22 (tenth search's PID, ninth search's MPC); each of
-    # these is 20-60 minutes of one CPU core.
-    "robot position, MPC": {"nelder-mead"},
+PENDING = {  # README row -> the baselines not yet run at its shipped file's budget (shown NOT_RUN);
+    # none now: every baseline has run against every shipped file (the position pair's last on
+    # 2026-12-22). A re-installed file lists here what has not run against it yet.
 }
 
 
