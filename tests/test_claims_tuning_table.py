@@ -217,3 +217,29 @@ def test_readme_baseline_table_row_is_its_benchmarks_row(label):
     table = README[README.index("At the shipped searches' own budget"):]
     shown = re.search(rf"^\| {re.escape(label)} \|.*$", table, re.M)
     assert shown and shown.group(0) == expected, f"README row should read:\n{expected}"
+
+
+MORE_BUDGET = {  # (shipped file, budget scale) -> CMA-ES given that multiple of its search's
+    # evaluations (`tuning_baselines.py --budget-scale`): the harder challenge a reviewer runs
+    ("tuned_pid_robot_position.toml", 2.0): "tenth_search/challenge_pid_cmaes_x2.json",
+    ("tuned_pid_robot_position.toml", 4.0): "tenth_search/challenge_pid_cmaes_x4.json",
+    ("tuned_mpc_robot_position.toml", 2.0): "tenth_search/challenge_mpc_cmaes_x2.json",
+}
+
+
+@pytest.mark.parametrize("shipped,scale", MORE_BUDGET)
+def test_readme_cmaes_given_more_budget_is_the_record(shipped, scale):
+    """The record is CMA-ES against the shipped file at `scale` times its search's budget
+    (the tuner's row is the file's loss; CMA-ES spent more than scale - 1 and at most scale
+    times its evaluations), and the README quotes its loss and says whether it beats the file
+    ("beats the shipped file at <scale>x")."""
+    import json
+
+    run = json.loads((BASELINES / MORE_BUDGET[shipped, scale]).read_text())[0]
+    tuner, cma = run["rows"]
+    assert run["budget_scale"] == scale and cma["method"] == "cma-es"
+    assert tuner["loss64"] == pytest.approx(_meta(shipped)["criterion"]["loss"], rel=1e-12)
+    assert (scale - 1) * tuner["evaluations"] < cma["evaluations"] <= scale * tuner["evaluations"]
+    text = README[README.index("Given more evaluations"):][:700].replace("\n", " ")
+    assert _shown(cma["loss64"]) in text
+    assert (cma["loss64"] < tuner["loss64"]) == (f"beats the shipped file at {scale:g}x" in text)
