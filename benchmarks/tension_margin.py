@@ -1,4 +1,4 @@
-"""How thin are the shipped robot position files' constraints? Their check on the tuning
+"""How thin are the shipped robot files' constraints? Their check on the tuning
 variants (objective, min cable tension per variant, feasibility) in float64 and float32,
 each without noise and with a sub-count encoder noise (1e-7 rad = 1.3e-4 counts, 8 seeds a
 variant) that only moves which quantiser level a reading lands on.
@@ -10,6 +10,8 @@ Usage: python benchmarks/tension_margin.py   (about 15 minutes on 2 CPU cores)
            # 8 draws the search never saw (variant seed 1)
        python benchmarks/tension_margin.py --files PID.toml MPC.toml ...
            # other gains files (a search's tuned.toml) in place of the shipped pair
+       python benchmarks/tension_margin.py --task velocity ...
+           # the robot velocity pair (default: position)
 """
 import argparse
 import dataclasses
@@ -31,7 +33,10 @@ from jaxmpc.tuning import search_run  # noqa: E402
 from jaxmpc.tuning.evaluate import variants_from_spec  # noqa: E402
 from challenge_shipped import shipped_point  # noqa: E402
 
-SPECS = ("sweeps/tune_robot_position.toml", "sweeps/tune_robot_position_mpc.toml")
+SPECS = {  # task -> the (PID, MPC) tuning specs whose shipped files are checked
+    "position": ("sweeps/tune_robot_position.toml", "sweeps/tune_robot_position_mpc.toml"),
+    "velocity": ("sweeps/tune_robot_velocity.toml", "sweeps/tune_robot_velocity_mpc.toml"),
+}
 NOISE = 1e-7  # rad: 1.3e-4 encoder counts
 
 
@@ -64,12 +69,14 @@ def main(argv=None) -> None:
                     help="variant seed of the noisy draws (default: the spec's own)")
     ap.add_argument("--dtypes", nargs="+", default=["float64", "float32"],
                     choices=["float64", "float32"])
+    ap.add_argument("--task", choices=sorted(SPECS), default="position",
+                    help="which robot pair (default: position)")
     ap.add_argument("--files", nargs=2, metavar=("PID", "MPC"), default=(None, None),
                     help="gains files checked in place of the shipped pair")
     args = ap.parse_args(argv)
     if not args.noise > 0 or args.seeds < 1:
         ap.error(f"--noise must be > 0 rad (got {args.noise}) and --seeds >= 1 (got {args.seeds})")
-    for spec_path, gains_path in zip(SPECS, args.files):
+    for spec_path, gains_path in zip(SPECS[args.task], args.files):
         s = search_run.load_search_spec(spec_path)
         problem0, _ = search_run.build_problem(s)
         params, group, path = shipped_point(s, problem0, gains_path)
