@@ -40,7 +40,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from tuning_baselines import Evaluator  # noqa: E402
 
 from jaxmpc.core.pytree import cast  # noqa: E402
-from jaxmpc.io.gains import read_gains  # noqa: E402
 from jaxmpc.tuning import search as S  # noqa: E402
 from jaxmpc.tuning import search_run  # noqa: E402
 
@@ -60,8 +59,7 @@ def shipped_point(s: dict, problem: S.Problem, path: Path | None = None
     """(params as `search` names them, static group, path) of the spec's installed file,
     or of the gains file at `path`."""
     path = ROOT / "sweeps" / s["spec"]["tune"]["install"] if path is None else Path(path)
-    gains = read_gains(path, problem.cfg.n_joints, ignore_unknown=True)
-    params, group = search_run.candidate_from_gains(problem.cfg, gains)
+    params, group = search_run.candidate_from_file(problem.cfg, path)
     return params, group, path
 
 

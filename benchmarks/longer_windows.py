@@ -34,7 +34,6 @@ def main():
     if missing:
         raise SystemExit(f"files: not found: {', '.join(missing)}")
 
-    from jaxmpc.io.gains import read_gains
     from jaxmpc.tuning import search as S, search_run as SR
 
     for f in a.files:
@@ -42,8 +41,7 @@ def main():
         s = SR.load_search_spec(spec)
         s["constraints"] = dataclasses.replace(s["constraints"], holdout=False)  # tuning draws
         problem, _ = SR.build_problem(s)
-        params, group = SR.candidate_from_gains(
-            problem.cfg, read_gains(f, problem.cfg.n_joints, ignore_unknown=True))
+        params, group = SR.candidate_from_file(problem.cfg, f)
         prev = None
         for T in a.durations:
             c = S.check(dataclasses.replace(problem, cfg=problem.cfg.replace(duration=T)),

@@ -31,12 +31,10 @@ from jaxmpc.core.pytree import cast  # noqa: E402
 from jaxmpc.tuning import search as S  # noqa: E402
 from jaxmpc.tuning import search_run  # noqa: E402
 from jaxmpc.tuning.evaluate import variants_from_spec  # noqa: E402
-from challenge_shipped import shipped_point  # noqa: E402
+from challenge_shipped import SPECS as PROBLEM_SPECS, shipped_point  # noqa: E402
 
-SPECS = {  # task -> the (PID, MPC) tuning specs whose shipped files are checked
-    "position": ("sweeps/tune_robot_position.toml", "sweeps/tune_robot_position_mpc.toml"),
-    "velocity": ("sweeps/tune_robot_velocity.toml", "sweeps/tune_robot_velocity_mpc.toml"),
-}
+SPECS = {task: tuple(PROBLEM_SPECS[f"robot_{task}_{c}"] for c in ("pid", "mpc"))
+         for task in ("position", "velocity")}  # task -> the (PID, MPC) specs checked
 NOISE = 1e-7  # rad: 1.3e-4 encoder counts
 
 

@@ -81,7 +81,6 @@ import jax
 import numpy as np
 
 from jaxmpc.core.pytree import cast
-from jaxmpc.io.gains import read_gains
 from jaxmpc.tuning import constraints as cons
 from jaxmpc.tuning import search as S
 from jaxmpc.tuning import search_run
@@ -386,8 +385,7 @@ def tuner_row_from_run(source: Path, s: dict, problem: S.Problem) -> dict:
         digest, budget, loss = meta.get("spec_digest"), meta["budget"], meta["criterion"]["loss"]
         edges = {} if meta["constraints"].get("edges", "none") == "none" else {
             "recorded": meta["constraints"]["edges"]}
-        params, group = search_run.candidate_from_gains(
-            problem.cfg, read_gains(source, problem.cfg.n_joints, ignore_unknown=True))
+        params, group = search_run.candidate_from_file(problem.cfg, source)
     elif (source / "summary.json").is_file():
         run = json.loads((source / "summary.json").read_text())
         digest, budget, loss, edges = (run.get("spec_digest"), run["budget"], run["loss"],

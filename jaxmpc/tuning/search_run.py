@@ -232,8 +232,7 @@ def _initial(s: dict, problem: S.Problem):
     path = s.get("before")
     if cfg.controller == "pid":
         if path is not None and path.exists():
-            params, group = candidate_from_gains(cfg, read_gains(path, cfg.n_joints,
-                                                                 ignore_unknown=True))
+            params, group = candidate_from_file(cfg, path)
             return params, group, f"{path.parent.name}/{path.name}"
         kp, ki, kd = ro.STARTING_GAINS[(cfg.plant, cfg.task)]
         return dict(kp=kp, ki=ki, kd=kd, tau_f=0.0, kb=0.0), {}, "STARTING_GAINS"
@@ -254,6 +253,12 @@ def candidate_from_gains(cfg, gains) -> tuple[dict, dict]:
     if group["Hc"] is not None:
         params["lam"] = float(m.get("lam", 0.0))
     return params, group
+
+
+def candidate_from_file(cfg, path) -> tuple[dict, dict]:
+    """`candidate_from_gains` of the gains file at `path` (keys another controller's
+    file may carry are ignored)."""
+    return candidate_from_gains(cfg, read_gains(path, cfg.n_joints, ignore_unknown=True))
 
 
 def _toml_params(cfg, group, params, fixed):
@@ -463,5 +468,5 @@ def same_result(a, b, rtol: float = 0.0) -> bool:
     return bool(ok)
 
 
-__all__ = ["REPRO_RTOL", "build_problem", "candidate_from_gains", "has_search",
-           "load_search_spec", "run_search_spec", "same_result", "write_result"]
+__all__ = ["REPRO_RTOL", "build_problem", "candidate_from_file", "candidate_from_gains",
+           "has_search", "load_search_spec", "run_search_spec", "same_result", "write_result"]
